@@ -1,0 +1,237 @@
+"""Automatic first-frame annotation: a pose detector's landmarks mapped to our 16 joints.
+
+The detector is MediaPipe's legacy Pose solution (BlazePose, ``model_complexity=1``), whose
+model ``pose_landmark_full.tflite`` ships inside the ``mediapipe==0.10.14`` wheel, so nothing
+is downloaded at run time (the lite and heavy models are, and fail offline). It is an optional
+extra. MediaPipe declares ``opencv-contrib-python`` and ``jax`` as dependencies, which would
+clash with our ``opencv-python-headless`` (both install ``cv2``) and need none of them for
+pose, so it is installed without its dependencies, after the ones it really uses::
+
+    pip install 'torchtrack[autoinit]'             # absl-py, attrs, flatbuffers, protobuf<5
+    pip install --no-deps mediapipe==0.10.14
+
+Mapping (MediaPipe's 33 landmarks, whose "left" is the subject's left, as ours):
+
+* shoulders, elbows, wrists, hips, knees, ankles: the landmarks of the same name;
+* ``pelvis``: the midpoint of the two hips;
+* ``neck``: the midpoint of the two shoulders (the neck base, at shoulder level);
+* ``spine`` (chest): on the line pelvis -> neck, at the fraction of the way that the skeleton's
+  spine and neck bone lengths give (0.190 / (0.190 + 0.098) of the way, ``BONE_FRACTIONS``);
+* ``head`` (top): the face's up direction is mouth centre -> eye centre (unaffected by a turned
+  head, unlike the ears); the crown lies along it beyond the eyes by ``HEAD_TOP_FROM_EYES``
+  times the eye-mouth distance (adult faces: eyes to mouth about 7 cm, eyes to vertex about
+  12 cm). When the face landmarks are unsure, it falls back to continuing the line
+  neck -> ear centre to the skeleton's head length.
+
+Pixels follow INTERFACE.md: the centre of pixel (i, j) is (u, v) = (i, j), u right, v down.
+MediaPipe's normalised landmark x in [0, 1] spans the image's edges, so ``u = x * W - 0.5``.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UserError
+from .skeleton import BONE_FRACTIONS, JOINT_INDEX, JOINTS
+
+MEDIAPIPE_VERSION = "0.10.14"
+INSTALL_HINT = ("auto-init needs the autoinit extra: pip install 'torchtrack[autoinit]' "
+                f"&& pip install --no-deps mediapipe=={MEDIAPIPE_VERSION}")
+
+# MediaPipe Pose landmark indices.
+MP_NOSE = 0
+MP_L_EYE, MP_R_EYE = 2, 5
+MP_L_EAR, MP_R_EAR = 7, 8
+MP_MOUTH_L, MP_MOUTH_R = 9, 10
+MP_LIMBS = {  # our joint -> MediaPipe landmark
+    "r_shoulder": 12, "r_elbow": 14, "r_wrist": 16,
+    "l_shoulder": 11, "l_elbow": 13, "l_wrist": 15,
+    "r_hip": 24, "r_knee": 26, "r_ankle": 28,
+    "l_hip": 23, "l_knee": 25, "l_ankle": 27,
+}
+HEAD_TOP_FROM_EYES = 1.7
+SPINE_FRACTION = BONE_FRACTIONS[0] / (BONE_FRACTIONS[0] + BONE_FRACTIONS[1])
+# Head length (neck base -> top) over shoulder width, from the skeleton's proportions.
+_HEAD_OVER_SHOULDERS = BONE_FRACTIONS[2] / (BONE_FRACTIONS[3] + BONE_FRACTIONS[6])
+UNSURE_VISIBILITY = 0.5
+
+
+def _load_pose_module():
+    """MediaPipe's legacy Pose solution module, or a UserError naming the install recipe."""
+    try:
+        from mediapipe.python.solutions import pose as mp_pose
+    except ImportError as exc:
+        raise UserError(INSTALL_HINT) from exc
+    return mp_pose
+
+
+def available() -> bool:
+    """Whether the auto-initialiser can run (MediaPipe is installed)."""
+    try:
+        _load_pose_module()
+    except UserError:
+        return False
+    return True
+
+
+def detect_landmarks(frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Run MediaPipe Pose (full model) on one image.
+
+    Args:
+        frame_bgr: ``(H, W, 3)`` uint8 BGR.
+
+    Returns:
+        ``(landmarks_uv (33, 2), visibility (33,))``: pixels (this module's convention) and
+        MediaPipe's visibility in [0, 1].
+
+    Raises:
+        UserError: MediaPipe is not installed, or no person was found.
+    """
+    frame_bgr = _check_frame(frame_bgr)
+    mp_pose = _load_pose_module()
+    import cv2
+
+    h, w = frame_bgr.shape[:2]
+    rgb = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
+    with mp_pose.Pose(static_image_mode=True, model_complexity=1,
+                      enable_segmentation=False, min_detection_confidence=0.5) as pose:
+        result = pose.process(rgb)
+    if result.pose_landmarks is None:
+        raise UserError("auto-init found no person in the frame: mark the joints by hand")
+    lm = result.pose_landmarks.landmark
+    xy = np.array([[p.x, p.y] for p in lm], dtype=np.float64)  # (33, 2) normalised
+    landmarks_uv = xy * np.array([w, h], dtype=np.float64) - 0.5
+    visibility = np.array([p.visibility for p in lm], dtype=np.float64)
+    return landmarks_uv, visibility
+
+
+def landmarks_to_joints(landmarks_uv: np.ndarray, visibility: np.ndarray | None = None
+                        ) -> np.ndarray:
+    """Map MediaPipe's 33 landmarks to our 16 joints (see the module docstring).
+
+    Args:
+        landmarks_uv: ``(33, 2)`` pixels.
+        visibility: ``(33,)`` in [0, 1], or None (all sure).
+
+    Returns:
+        ``(16, 2)`` pixels, in ``JOINTS`` order.
+    """
+    lm = np.asarray(landmarks_uv, dtype=np.float64)
+    if lm.shape != (33, 2):
+        raise UserError(f"landmarks_uv must have shape (33, 2), got {lm.shape}")
+    vis = np.ones(33) if visibility is None else np.asarray(visibility, dtype=np.float64)
+    joints = np.zeros((len(JOINTS), 2))
+    for name, k in MP_LIMBS.items():
+        joints[JOINT_INDEX[name]] = lm[k]
+    pelvis = 0.5 * (lm[MP_LIMBS["r_hip"]] + lm[MP_LIMBS["l_hip"]])
+    neck = 0.5 * (lm[MP_LIMBS["r_shoulder"]] + lm[MP_LIMBS["l_shoulder"]])
+    joints[JOINT_INDEX["pelvis"]] = pelvis
+    joints[JOINT_INDEX["neck"]] = neck
+    joints[JOINT_INDEX["spine"]] = pelvis + SPINE_FRACTION * (neck - pelvis)
+
+    eyes = 0.5 * (lm[MP_L_EYE] + lm[MP_R_EYE])
+    mouth = 0.5 * (lm[MP_MOUTH_L] + lm[MP_MOUTH_R])
+    face_up = eyes - mouth
+    face_sure = min(vis[MP_L_EYE], vis[MP_R_EYE], vis[MP_MOUTH_L], vis[MP_MOUTH_R]) \
+        >= UNSURE_VISIBILITY
+    if face_sure and np.linalg.norm(face_up) > 1e-6:
+        head = eyes + HEAD_TOP_FROM_EYES * face_up
+    else:
+        ears = 0.5 * (lm[MP_L_EAR] + lm[MP_R_EAR])
+        up = ears - neck
+        shoulders = np.linalg.norm(lm[MP_LIMBS["l_shoulder"]] - lm[MP_LIMBS["r_shoulder"]])
+        norm = np.linalg.norm(up)
+        head = neck + up / norm * _HEAD_OVER_SHOULDERS * shoulders if norm > 1e-6 else ears
+    joints[JOINT_INDEX["head"]] = head
+    return joints
+
+
+def joint_visibility(visibility: np.ndarray) -> np.ndarray:
+    """``(33,)`` MediaPipe visibility -> ``(16,)`` per joint (derived joints: their sources' min)."""
+    vis = np.asarray(visibility, dtype=np.float64)
+    out = np.ones(len(JOINTS))
+    for name, k in MP_LIMBS.items():
+        out[JOINT_INDEX[name]] = vis[k]
+    hips = min(vis[MP_LIMBS["r_hip"]], vis[MP_LIMBS["l_hip"]])
+    shoulders = min(vis[MP_LIMBS["r_shoulder"]], vis[MP_LIMBS["l_shoulder"]])
+    out[JOINT_INDEX["pelvis"]] = hips
+    out[JOINT_INDEX["spine"]] = min(hips, shoulders)
+    out[JOINT_INDEX["neck"]] = shoulders
+    out[JOINT_INDEX["head"]] = max(min(vis[MP_L_EYE], vis[MP_R_EYE], vis[MP_MOUTH_L],
+                                       vis[MP_MOUTH_R]), min(vis[MP_L_EAR], vis[MP_R_EAR]))
+    return out
+
+
+def detect_init(frame_bgr: np.ndarray, frame: int = 0) -> dict:
+    """Detect the subject's joints on a first frame and return an INIT.json dict.
+
+    The dict holds ``frame`` and ``joints`` (all 16, rounded to 0.1 px), plus comment keys
+    (``_source``, and ``_warnings`` when there are any: joints the detector is unsure of,
+    joints moved inside the frame, and :func:`torchtrack.annotation.check_rest_pose`'s
+    warnings). Widths, height and focal length are left to their defaults.
+
+    Args:
+        frame_bgr: ``(H, W, 3)`` uint8 BGR.
+        frame: the frame number to write into the dict.
+
+    Raises:
+        UserError: MediaPipe is missing, no person was found, or the pose cannot serve as
+            a first frame (``check_rest_pose``: e.g. an arm held out sideways).
+    """
+    from .annotation import check_rest_pose
+
+    frame_bgr = _check_frame(frame_bgr)
+    h, w = frame_bgr.shape[:2]
+    landmarks_uv, visibility = detect_landmarks(frame_bgr)
+    joints = landmarks_to_joints(landmarks_uv, visibility)
+    warnings: list[str] = []
+    unsure = [n for n, v in zip(JOINTS, joint_visibility(visibility)) if v < UNSURE_VISIBILITY]
+    if unsure:
+        warnings.append("auto-init is unsure of " + ", ".join(unsure) + ": check them")
+    clipped = np.clip(joints, [0.0, 0.0], [w - 1.0, h - 1.0])
+    outside = [n for n, a, b in zip(JOINTS, joints, clipped) if not np.allclose(a, b)]
+    if outside:
+        warnings.append("auto-init placed " + ", ".join(outside)
+                        + " outside the frame; moved to its edge")
+    joints = np.round(clipped, 1)
+    warnings += list(check_rest_pose(joints))
+    data: dict = {
+        "_source": f"auto-init (MediaPipe Pose {MEDIAPIPE_VERSION}, full model)",
+        "frame": int(frame),
+        "joints": {n: [float(u), float(v)] for n, (u, v) in zip(JOINTS, joints)},
+    }
+    if warnings:
+        data["_warnings"] = warnings
+    return data
+
+
+def write_auto_init(frame: np.ndarray, out_path: str | os.PathLike, frame_index: int = 0
+                    ) -> dict:
+    """:func:`detect_init` on ``frame``, validated by ``parse_init`` and written to ``out_path``.
+
+    Returns:
+        The INIT.json dict written.
+    """
+    from .annotation import parse_init
+
+    data = detect_init(frame, frame=frame_index)
+    parse_init(data, image_size=(frame.shape[1], frame.shape[0]))
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(data, indent=2) + "\n")
+    return data
+
+
+def _check_frame(frame_bgr: object) -> np.ndarray:
+    arr = np.asarray(frame_bgr)
+    if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype != np.uint8:
+        raise UserError(f"frame_bgr must be an (H, W, 3) uint8 image, got "
+                        f"{getattr(arr, 'shape', None)} {getattr(arr, 'dtype', None)}")
+    return arr
+
+
+__all__ = ["detect_init", "write_auto_init", "detect_landmarks", "landmarks_to_joints",
+           "joint_visibility", "available", "INSTALL_HINT"]
