@@ -23,14 +23,17 @@ Convention:
 """
 from __future__ import annotations
 
+import json
 import math
+import os
 import warnings
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from .errors import UserError
-from .results import Results
+from .results import Results, read_results
 from .skeleton import JOINTS
 
 PCK_PX = 10.0
@@ -222,7 +225,7 @@ def evaluate(gt: Results, pred: Results, *, start: int | None = None, end: int |
 
     Args:
         gt: ground truth (``joints3d`` needed for the 3D scores).
-        pred: the tracker's results; 3D scores only when it has ``joints3d``.
+        pred: the tracker's results; 3D scores only when its ``joints3d`` has any value.
         start, end: frame range (None: all ground-truth frames).
         pck_px: PCK threshold in pixels; lost_px: a frame's mean error above which it is lost.
     """
@@ -258,7 +261,9 @@ def evaluate(gt: Results, pred: Results, *, start: int | None = None, end: int |
     mpjpe = pa = acc3 = None
     mpjpe_j = pa_j = acc3_j = [None] * len(JOINTS)
     pr3 = align_to_frames(frames, pred.frames, pred.joints3d)
-    if pr3 is not None and gt.joints3d is not None:
+    has3d = (pr3 is not None and gt.joints3d is not None and np.isfinite(pr3).any()
+             and np.isfinite(gt.joints3d).any())  # a 2D tracker writes joints3d all empty
+    if has3d:
         gt3 = gt.joints3d[keep] * M_TO_MM
         pr3 = pr3 * M_TO_MM
         gt_rel = gt3 - gt3[:, :1]
@@ -291,3 +296,89 @@ def evaluate(gt: Results, pred: Results, *, start: int | None = None, end: int |
         pa_mpjpe_mm=None if pa is None else float(pa),
         accel3d_mm=None if acc3 is None else float(acc3),
         per_joint=per_joint, err2d=err, frame_numbers=frames)
+
+
+# ----------------------------------------------------------------------------- files and plots
+
+def read_ground_truth(path: str | os.PathLike) -> tuple[Results, dict]:
+    """Read the ground truth of a sequence: ``path`` is a SEQ folder (CONTRACTS.md) or its
+    ``gt/`` folder. Returns the results and ``gt/meta.json`` (empty when absent)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise UserError(f"ground truth folder not found: {path}")
+    gt_dir = path / "gt" if (path / "gt" / "joints2d.csv").exists() else path
+    if not (gt_dir / "joints2d.csv").exists():
+        raise UserError(f"{path} holds no ground truth (expected {path}/gt/joints2d.csv "
+                        f"or {path}/joints2d.csv)")
+    meta_path = gt_dir / "meta.json"
+    meta = {}
+    if meta_path.exists():
+        try:
+            meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as e:
+            raise UserError(f"{meta_path} is not valid JSON: {e}") from None
+    return read_results(gt_dir), meta
+
+
+def read_prediction(path: str | os.PathLike) -> Results:
+    """Read a tracker's results folder, with a message that names it when it is not one."""
+    path = Path(path)
+    if not path.is_dir():
+        raise UserError(f"results folder not found: {path}")
+    if not (path / "joints2d.csv").exists():
+        raise UserError(f"{path} is not a results folder (it has no joints2d.csv)")
+    return read_results(path)
+
+
+# Panels of the error plot: limbs grouped as the paper's figure 11 plots them, by joint.
+PLOT_GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("torso and head", ("pelvis", "spine", "neck", "head")),
+    ("right arm", ("r_shoulder", "r_elbow", "r_wrist")),
+    ("left arm", ("l_shoulder", "l_elbow", "l_wrist")),
+    ("right leg", ("r_hip", "r_knee", "r_ankle")),
+    ("left leg", ("l_hip", "l_knee", "l_ankle")),
+)
+
+
+def plot_errors(evals: dict[str, Evaluation], path: str | os.PathLike, title: str = "") -> None:
+    """Plot the 2D error (px) against the frame number, one small panel per joint (a row
+    per limb), one line per evaluation in ``evals`` (label -> :class:`Evaluation`);
+    missing predictions are marked at the top of the panel. Writes a PNG."""
+    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
+
+    fig = Figure(figsize=(12, 10), layout="constrained")
+    axes = fig.subplots(len(PLOT_GROUPS), 4, sharex=True)
+    first = next(iter(evals.values()))
+    top = max(40.0, max(float(np.nanpercentile(e.err2d, 99)) if np.isfinite(e.err2d).any()
+                        else 0.0 for e in evals.values()) * 1.1)
+    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    panels = []
+    for row, (group, names) in enumerate(PLOT_GROUPS):
+        for col in range(4):
+            if col < len(names):
+                panels.append((axes[row, col], names[col]))
+            else:
+                axes[row, col].set_visible(False)
+        axes[row, 0].set_ylabel(f"{group}\nerror (px)", fontsize=8)
+    for ax, name in panels:
+        j = JOINTS.index(name)
+        for c, (label, ev) in enumerate(evals.items()):
+            e = ev.err2d[:, j]
+            ax.plot(ev.frame_numbers, e, lw=0.9, color=colours[c % len(colours)], label=label)
+            gone = ~np.isfinite(e)
+            if gone.any():
+                ax.plot(ev.frame_numbers[gone], np.full(gone.sum(), top * 0.97), "|",
+                        color=colours[c % len(colours)], ms=4)
+        ax.axhline(first.lost_px, color="0.5", lw=0.7, ls="--")
+        ax.set_ylim(0, top)
+        ax.set_title(name, fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax, _ in panels[-3:] + [panels[3]]:
+        ax.set_xlabel("frame", fontsize=8)
+        ax.tick_params(labelbottom=True)
+    if len(evals) > 1:
+        axes[0, 0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(title or "2D joint error per frame (dashed: the lost threshold)", fontsize=11)
+    fig.savefig(path, dpi=90)

@@ -1,0 +1,67 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from torchtrack.results import ResultsWriter
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+
+import evaluate as evaluate_cli  # noqa: E402
+
+
+def write_results(folder, j2, j3=None):
+    F = len(j2)
+    j3 = np.full((F, 16, 3), np.nan) if j3 is None else j3
+    with ResultsWriter(folder) as w:
+        for f in range(F):
+            w.write(f, j2[f], j3[f], np.zeros((15, 3)), np.ones(16))
+
+
+@pytest.fixture
+def seq(tmp_path):
+    """A SEQ folder with gt/ only (no video), 12 frames."""
+    rng = np.random.default_rng(0)
+    F = 12
+    j3 = rng.normal(size=(F, 16, 3)) * 0.3 + np.array([0, 0, 4.0])
+    j2 = j3[..., :2] / j3[..., 2:] * 800 + 320
+    write_results(tmp_path / "seq" / "gt", j2, j3)
+    (tmp_path / "seq" / "gt" / "meta.json").write_text(json.dumps({"depth_motion": True}))
+    return tmp_path / "seq", j2, j3
+
+
+def test_scores_a_shifted_result_and_writes_json_and_plot(seq, tmp_path, capsys):
+    folder, j2, j3 = seq
+    pred = j2 + np.array([3.0, 4.0])
+    pred[4] = np.nan
+    write_results(tmp_path / "pred", pred)
+    out, png = tmp_path / "s.json", tmp_path / "e.png"
+    assert evaluate_cli.main([str(folder), str(tmp_path / "pred"), "--out", str(out),
+                              "--plot", str(png)]) == 0
+    d = json.loads(out.read_text())
+    assert d["err2d_mean_px"] == pytest.approx(5, abs=1e-4)
+    assert d["lost"] == pytest.approx(1 / 12) and d["mpjpe_mm"] is None
+    assert png.stat().st_size > 10_000
+    assert "PCK@10" in capsys.readouterr().out
+    # The gt/ folder itself is accepted too, and a 3D prediction gets 3D scores.
+    write_results(tmp_path / "pred3", j2, j3)
+    assert evaluate_cli.main([str(folder / "gt"), str(tmp_path / "pred3"),
+                              "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["mpjpe_mm"] == 0
+
+
+@pytest.mark.parametrize("which", ["gt", "results"])
+def test_missing_folder_exits_2_with_one_line(seq, tmp_path, which):
+    folder, j2, _ = seq
+    write_results(tmp_path / "pred", j2)
+    args = [str(folder), str(tmp_path / "pred")]
+    args[0 if which == "gt" else 1] = str(tmp_path / "nowhere")
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "evaluate.py"), *args],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "nowhere" in lines[0] and "Traceback" not in proc.stderr
