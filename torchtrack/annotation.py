@@ -11,6 +11,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -256,7 +257,7 @@ def parse_init(data: dict, image_size: tuple[int, int]) -> Annotation:
         The :class:`Annotation`, with the rest-pose warnings.
     """
     if (not isinstance(image_size, (tuple, list)) or len(image_size) != 2
-            or not all(isinstance(x, int) and x > 0 for x in image_size)):
+            or not all(isinstance(x, numbers.Integral) and x > 0 for x in image_size)):
         raise UserError(f"image_size must be (width, height) in pixels, got {image_size!r}")
     image_size = (int(image_size[0]), int(image_size[1]))
     if not isinstance(data, dict):
