@@ -12,6 +12,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 
 import evaluate as evaluate_cli  # noqa: E402
+import run_suite  # noqa: E402
+from test_baseline2d import stick_figure  # noqa: E402
 
 
 def write_results(folder, j2, j3=None):
@@ -65,3 +67,53 @@ def test_missing_folder_exits_2_with_one_line(seq, tmp_path, which):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "nowhere" in lines[0] and "Traceback" not in proc.stderr
+
+
+def make_suite(root, names=("walk", "stand"), F=8):
+    """A suite of stick-figure clips in the SEQ layout of docs/CONTRACTS.md."""
+    from torchtrack.skeleton import JOINTS
+    from torchtrack.video import VideoWriter
+    for k, name in enumerate(names):
+        frames, joints, _ = stick_figure(F=F, seed=k)
+        seq = root / name
+        with VideoWriter(seq / "video.mp4", 30, (frames.shape[2], frames.shape[1])) as w:
+            for f in frames:
+                w.write(f)
+        (seq / "INIT.json").write_text(json.dumps(
+            {"frame": 0, "joints": {n: joints[0, j].tolist() for j, n in enumerate(JOINTS)}}))
+        write_results(seq / "gt", joints, np.zeros((F, 16, 3)) + np.arange(16)[:, None] * 0.1)
+        (seq / "gt" / "meta.json").write_text(json.dumps({"depth_motion": k == 0}))
+    (root / "suite.json").write_text(json.dumps({"sequences": [{"name": n} for n in names]}))
+    return root
+
+
+def test_run_suite_runs_the_2d_baseline_and_writes_the_table(tmp_path, capsys):
+    suite = make_suite(tmp_path / "suite")
+    out = tmp_path / "runs"
+    assert run_suite.main([str(suite), "--tracker", "2d", "--out", str(out), "--end", "5",
+                           "--2d-args", "--particles 20"]) == 0
+    table = json.loads((out / "table.json").read_text())
+    rows = {r["sequence"]: r for r in table["rows"]}
+    assert set(rows) == {"walk", "stand", "mean"}
+    cell = rows["walk"]["2d"]
+    assert cell["status"] == "ok" and cell["frames"] == 4  # frames 1..4 scored
+    assert cell["err2d_mean_px"] < 20 and cell["mpjpe_mm"] is None and cell["fps"] > 0
+    assert rows["walk"]["depth_motion"] is True
+    md = (out / "table.md").read_text()
+    assert "| walk" in md and "PCK@10" in md
+    assert (out / "2d" / "walk" / "eval.json").exists()
+    assert (out / "2d" / "walk" / "error.png").exists()
+    assert "| stand" in capsys.readouterr().out
+    # Scoring again without running, on one sequence only.
+    assert run_suite.main([str(suite), "--tracker", "2d", "--out", str(out), "--eval-only",
+                           "--only", "stand"]) == 0
+    assert [r["sequence"] for r in json.loads((out / "table.json").read_text())["rows"]] == \
+        ["stand"]
+
+
+def test_run_suite_bad_input_exits_2(tmp_path, capsys):
+    assert run_suite.main([str(tmp_path / "nowhere"), "--tracker", "2d"]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    suite = make_suite(tmp_path / "suite", names=("walk",), F=3)
+    assert run_suite.main([str(suite), "--tracker", "2d", "--only", "jump"]) == 2
+    assert "jump" in capsys.readouterr().err
