@@ -165,7 +165,7 @@ def joint_visibility(visibility: np.ndarray) -> np.ndarray:
     return out
 
 
-def detect_init(frame_bgr: np.ndarray, frame: int = 0) -> dict:
+def detect_init(frame_bgr: np.ndarray, frame: int = 0, strict: bool = True) -> dict:
     """Detect the subject's joints on a first frame and return an INIT.json dict.
 
     The dict holds ``frame`` and ``joints`` (all 16, rounded to 0.1 px), plus comment keys
@@ -176,10 +176,13 @@ def detect_init(frame_bgr: np.ndarray, frame: int = 0) -> dict:
     Args:
         frame_bgr: ``(H, W, 3)`` uint8 BGR.
         frame: the frame number to write into the dict.
+        strict: raise when ``check_rest_pose`` refuses the pose; False keeps the detection
+            and records the reason in ``_warnings`` (a starting guess for the annotation
+            page, which the user then corrects).
 
     Raises:
-        UserError: MediaPipe is missing, no person was found, or the pose cannot serve as
-            a first frame (``check_rest_pose``: e.g. an arm held out sideways).
+        UserError: MediaPipe is missing, no person was found, or (``strict``) the pose
+            cannot serve as a first frame (``check_rest_pose``: e.g. an arm held out sideways).
     """
     from .annotation import check_rest_pose
 
@@ -197,7 +200,12 @@ def detect_init(frame_bgr: np.ndarray, frame: int = 0) -> dict:
         warnings.append("auto-init placed " + ", ".join(outside)
                         + " outside the frame; moved to its edge")
     joints = np.round(clipped, 1)
-    warnings += list(check_rest_pose(joints))
+    try:
+        warnings += list(check_rest_pose(joints))
+    except UserError as exc:
+        if strict:
+            raise
+        warnings.append(str(exc))
     data: dict = {
         "_source": f"auto-init (MediaPipe Pose {MEDIAPIPE_VERSION}, full model)",
         "frame": int(frame),
