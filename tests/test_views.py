@@ -82,3 +82,78 @@ def test_write_overlay_from_results_folder(tmp_path):
     assert _near(frames[0], (_standing()[JOINT_INDEX["r_elbow"]] + _standing()[JOINT_INDEX["r_wrist"]]) / 2 + [2, 0], RIGHT_BGR, tol=70)
     # a bare array works too
     assert write_overlay(tmp_path / "video.mp4", read_results(res).joints2d, tmp_path / "o2.mp4", fps=10) == 4
+
+
+# ----------------------------------------------------------------------------- 3D view, plots
+
+from test_export import write_synthetic_results  # noqa: E402
+
+from torchtrack.views import (VIEW_YAWS_DEG, make_rig, plot_angles, plot_scores,  # noqa: E402
+                              render3d, still3d, view3d, write_visuals)
+
+
+def _read_all(path):
+    cap = cv2.VideoCapture(str(path))
+    out = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            return out
+        out.append(img)
+
+
+def _has_colour(img, bgr, tol=40, count=20):
+    return int((np.abs(img.astype(int) - np.array(bgr)).max(-1) < tol).sum()) >= count
+
+
+def test_render3d_upright_and_sides(tmp_path):
+    j3 = write_synthetic_results(tmp_path / "res", frames=5, lost=False)
+    rig = make_rig(j3, (240, 240))
+    img = render3d(j3[0], rig, "frame 0")
+    assert img.shape == (240, 240 * len(VIEW_YAWS_DEG), 3)
+    front = img[:, :240]
+    for colour in (RIGHT_BGR, LEFT_BGR, CENTRE_BGR):
+        assert _has_colour(front, colour)
+    # front view: the head is above the pelvis, the subject's right (red) on the image's left
+    from torchtrack.views import _view_project
+    uv, _ = _view_project(j3[0], rig, 0)
+    assert uv[JOINT_INDEX["head"], 1] < uv[JOINT_INDEX["pelvis"], 1] < uv[JOINT_INDEX["r_ankle"], 1]
+    assert uv[JOINT_INDEX["r_hip"], 0] < uv[JOINT_INDEX["l_hip"], 0]
+    red_cols = np.flatnonzero((np.abs(front.astype(int) - RIGHT_BGR).max(-1) < 40).any(0))
+    blue_cols = np.flatnonzero((np.abs(front.astype(int) - LEFT_BGR).max(-1) < 40).any(0))
+    assert red_cols.mean() < blue_cols.mean()
+    # every joint of every frame is inside both panels
+    for v in range(len(VIEW_YAWS_DEG)):
+        uv, z = _view_project(j3, rig, v)
+        assert (z > 0).all() and (uv >= 0).all() and (uv[..., 0] < 240).all() and (uv[..., 1] < 240).all()
+
+
+def test_view3d_video_and_contact_sheet(tmp_path):
+    write_synthetic_results(tmp_path / "long", frames=60, lost=True)
+    path = view3d(tmp_path / "long", tmp_path / "long" / "view3d.mp4", fps=30,
+                  panel=(160, 160))
+    frames = _read_all(path)
+    assert path.suffix == ".mp4" and len(frames) == 60 and frames[0].shape == (160, 320, 3)
+    write_synthetic_results(tmp_path / "short", frames=12, lost=False)
+    sheet = view3d(tmp_path / "short", tmp_path / "short" / "view3d.mp4", panel=(160, 160))
+    img = cv2.imread(str(sheet))
+    assert sheet.suffix == ".png" and img is not None and img.shape == (4 * 120, 2 * 240, 3)
+    still = still3d(tmp_path / "short", 5, tmp_path / "still.png", panel=(200, 200))
+    assert cv2.imread(str(still)).shape == (200, 400, 3)
+    with pytest.raises(UserError, match="frame 99"):
+        still3d(tmp_path / "short", 99, tmp_path / "x.png")
+
+
+def test_plots_and_write_visuals(tmp_path):
+    write_synthetic_results(tmp_path / "res", frames=20, lost=True, video=True)
+    a = cv2.imread(str(plot_angles(tmp_path / "res", tmp_path / "angles.png")))
+    s = cv2.imread(str(plot_scores(tmp_path / "res", tmp_path / "scores.png")))
+    assert a is not None and s is not None
+    for img in (a, s):  # curves in the side colours (matplotlib is RGB, cv2 BGR)
+        assert _has_colour(img, RIGHT_BGR, 60) and _has_colour(img, LEFT_BGR, 60)
+    written = write_visuals(tmp_path / "res", video=tmp_path / "video.mp4")
+    assert set(written) == {"overlay", "view3d", "still3d", "angles", "scores"}
+    assert written["view3d"].name == "view3d.png"
+    assert len(_read_all(written["overlay"])) == 20
+    for key in ("view3d", "still3d", "angles", "scores"):
+        assert cv2.imread(str(written[key])) is not None
