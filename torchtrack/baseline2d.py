@@ -184,9 +184,9 @@ class DeformablePatchTracker:
         self.generator = generator
         self.device = torch.device(device)
         dt = torch.float32
-        joints = check_tensor(torch.as_tensor(np.asarray(joints_uv, float), dtype=dt),
+        joints = check_tensor(torch.tensor(np.array(joints_uv, float), dtype=dt),
                               "joints_uv", (16, 2)).to(self.device)
-        widths = check_tensor(torch.as_tensor(np.asarray(widths_px, float), dtype=dt),
+        widths = check_tensor(torch.tensor(np.array(widths_px, float), dtype=dt),
                               "widths_px", (15,)).to(self.device)
         self.parents = torch.tensor(PARENTS, device=self.device)
         self.grid = patch_grid(config.along, config.across, dtype=dt, device=self.device)
