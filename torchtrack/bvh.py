@@ -231,12 +231,13 @@ def forward_kinematics(bvh: BVH) -> np.ndarray:
 
 # --- rigs -------------------------------------------------------------------------------
 
-# For each of our joints, the rig's joint whose position gives it. ``head`` is the rig's head
+# For each of our joints, the rig's joint whose position gives it (in the CMU rig, Spine1 and
+# Neck coincide at the neck's base, so the chest is Spine). ``head`` is the rig's head
 # joint (its base or centre): the head top is extrapolated along neck -> head by synth's
 # retargeting, which uses only the direction of each bone.
 RIGS: dict[str, dict[str, str]] = {
     "cmu31": {
-        "pelvis": "Hips", "spine": "Spine1", "neck": "Neck", "head": "Head",
+        "pelvis": "Hips", "spine": "Spine", "neck": "Neck", "head": "Head",
         "r_shoulder": "RightArm", "r_elbow": "RightForeArm", "r_wrist": "RightHand",
         "l_shoulder": "LeftArm", "l_elbow": "LeftForeArm", "l_wrist": "LeftHand",
         "r_hip": "RightUpLeg", "r_knee": "RightLeg", "r_ankle": "RightFoot",

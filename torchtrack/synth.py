@@ -49,6 +49,8 @@ _CHILD = np.arange(1, sk.J)
 _PARENT = np.array(sk.PARENTS[1:])
 PELVIS_HEIGHT_FRACTION = sk.BONE_FRACTIONS[10] + sk.BONE_FRACTIONS[11] + sk.ANKLE_HEIGHT_FRACTION
 
+DEMO_BVH = Path(__file__).resolve().parent / "data" / "cmu_01_01_jumps.bvh"
+
 # Materials of the renderer; colours are BGR in [0, 1].
 MATERIALS = ("background", "shirt", "sleeve", "skin", "trousers", "shoes", "hair")
 DEFAULT_COLORS = {"shirt": (0.20, 0.25, 0.70), "sleeve": (0.20, 0.25, 0.70),
@@ -63,7 +65,8 @@ class SynthOptions:
     ``colors`` maps material names (shirt, sleeve, skin, trousers, shoes, hair) to BGR in
     [0, 1]; missing ones are drawn from ``seed``. ``background`` is ``"procedural"`` (a
     cluttered room made from ``seed``), ``"plain"`` or the path of a photograph.
-    ``depth_m=None`` places the rest pose so that the body fills ``fill`` of the frame height.
+    ``depth_m`` is the rest pose's pelvis depth; None places it so that the standing body would
+    fill ``fill`` of the frame height where the pelvis comes nearest the camera.
     ``start`` is the first BVH frame used (None: frame 0, or 1 when frame 0 is a T-pose).
     ``length`` is the total number of output frames (None: as many as the clip allows).
     """
@@ -231,7 +234,13 @@ def motion_from_bvh(bvh: BVH, opts: SynthOptions = SynthOptions()) -> SynthMotio
     leg = (np.linalg.norm(mocap[:, [11, 14]] - mocap[:, [10, 13]], axis=-1)
            + np.linalg.norm(mocap[:, [12, 15]] - mocap[:, [11, 14]], axis=-1))
     scale = (lengths[10] + lengths[11]) / float(np.median(leg))
-    dirs = _normalize(mocap[:, _CHILD] - mocap[:, _PARENT])  # (M, 15, 3)
+    bones = mocap[:, _CHILD] - mocap[:, _PARENT]  # (M, 15, 3)
+    short = np.linalg.norm(bones, axis=-1).min(0) < 1e-4 * float(np.median(leg))
+    if short.any():
+        raise UserError(f"{bvh.path}: the rig puts both ends of the "
+                        f"{sk.SEGMENTS[int(np.argmax(short))]} segment on one point; "
+                        f"it cannot be mapped")
+    dirs = _normalize(bones)
     root = mocap[:, 0] * scale
 
     # Turn the clip about the vertical so that its first frame faces the camera (plus yaw).
@@ -263,7 +272,10 @@ def motion_from_bvh(bvh: BVH, opts: SynthOptions = SynthOptions()) -> SynthMotio
     # The camera: level, at half the body height, `depth` in front of the rest pelvis.
     W, Hpx = opts.size
     f = opts.focal
-    depth = opts.depth_m if opts.depth_m is not None else H_m * f / (opts.fill * Hpx)
+    if opts.depth_m is not None:
+        depth = opts.depth_m
+    else:  # the body fills `fill` of the frame height where the pelvis comes nearest
+        depth = H_m * f / (opts.fill * Hpx) + rest_root[2] - float(joints[:, 0, 2].min())
     cam_x = rest_root[0] if opts.center == "start" else \
         0.5 * (joints[:, 0, 0].min() + joints[:, 0, 0].max())
     cam = np.array([cam_x, ground_y - 0.5 * H_m, rest_root[2] - depth])
@@ -676,12 +688,42 @@ def clothing_colors(seed: int, given: dict | None = None) -> dict:
     return {k: tuple(float(x) for x in v) for k, v in colors.items()}
 
 
+def parse_color(text: str) -> tuple[float, float, float]:
+    """``"#rrggbb"``, ``"rrggbb"`` or ``"r,g,b"`` (0-255) as BGR in [0, 1]."""
+    t = text.strip().lstrip("#")
+    try:
+        if "," in t:
+            r, g, b = (float(x) for x in t.split(","))
+        elif len(t) == 6:
+            r, g, b = (int(t[i:i + 2], 16) for i in (0, 2, 4))
+        else:
+            raise ValueError
+    except ValueError:
+        raise UserError(f"cannot read the colour {text!r}: write #rrggbb or r,g,b (0-255)") from None
+    if not all(0 <= c <= 255 for c in (r, g, b)):
+        raise UserError(f"colour {text!r} has a component outside 0-255")
+    return (b / 255.0, g / 255.0, r / 255.0)
+
+
 # --- a whole sequence --------------------------------------------------------------------
 
 def angles_deg(joints_cam: np.ndarray) -> np.ndarray:
     """No-twist Euler angles ``(F, 15, 3)`` (z, y, x) in degrees, by the skeleton's IK."""
     ang = sk.inverse_kinematics(torch.as_tensor(joints_cam, dtype=torch.float64))
     return np.degrees(ang.numpy())
+
+
+def _init_text(init: dict) -> str:
+    """INIT.json with one joint per line."""
+    lines = ["{"]
+    for i, (k, v) in enumerate(init.items()):
+        comma = "," if i < len(init) - 1 else ""
+        if isinstance(v, dict):
+            inner = ",\n".join(f"    {json.dumps(a)}: {json.dumps(b)}" for a, b in v.items())
+            lines.append(f"  {json.dumps(k)}: {{\n{inner}\n  }}{comma}")
+        else:
+            lines.append(f"  {json.dumps(k)}: {json.dumps(v)}{comma}")
+    return "\n".join(lines + ["}"]) + "\n"
 
 
 def render_sequence(bvh_path: str | os.PathLike, outdir: str | os.PathLike,
@@ -718,7 +760,7 @@ def render_sequence(bvh_path: str | os.PathLike, outdir: str | os.PathLike,
         "focal_px": motion.focal_px,
         "principal_px": list(motion.principal_px),
     }
-    (out / "INIT.json").write_text(json.dumps(init, indent=1) + "\n")
+    (out / "INIT.json").write_text(_init_text(init))
 
     t0 = time.perf_counter()
     with VideoWriter(out / "video.mp4", opts.fps, opts.size) as video, \
@@ -749,7 +791,7 @@ def render_sequence(bvh_path: str | os.PathLike, outdir: str | os.PathLike,
         "bone_lengths_m": {s: float(l) for s, l in zip(sk.SEGMENTS, motion.bone_lengths_m)},
         "source_bvh": Path(bvh_path).name,
         "seed": opts.seed,
-        "depth_motion": bool(z.max() - z.min() > 0.1),
+        "depth_motion": bool(z.max() - z.min() > 0.05),  # the pelvis moves in depth
         "pelvis_depth_m": [float(z.min()), float(z.max())],
         "frames": F,
         "rest_frames": opts.rest_frames,
