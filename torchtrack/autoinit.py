@@ -28,8 +28,10 @@ MediaPipe's normalised landmark x in [0, 1] spans the image's edges, so ``u = x 
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -96,9 +98,11 @@ def detect_landmarks(frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     h, w = frame_bgr.shape[:2]
     rgb = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
-    with mp_pose.Pose(static_image_mode=True, model_complexity=1,
-                      enable_segmentation=False, min_detection_confidence=0.5) as pose:
-        result = pose.process(rgb)
+    with _quiet_stderr(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # protobuf's deprecation, inside MediaPipe
+        with mp_pose.Pose(static_image_mode=True, model_complexity=1,
+                          enable_segmentation=False, min_detection_confidence=0.5) as pose:
+            result = pose.process(rgb)
     if result.pose_landmarks is None:
         raise UserError("auto-init found no person in the frame: mark the joints by hand")
     lm = result.pose_landmarks.landmark
@@ -231,6 +235,24 @@ def write_auto_init(frame: np.ndarray, out_path: str | os.PathLike, frame_index:
     out_path.parent.mkdir(parents=True, exist_ok=True)
     out_path.write_text(json.dumps(data, indent=2) + "\n")
     return data
+
+
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Silence file descriptor 2 for a moment: MediaPipe's C++ side (TFLite, absl logging
+    before ``InitializeLog``) writes notices there that no setting turns off."""
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _check_frame(frame_bgr: object) -> np.ndarray:
