@@ -59,6 +59,7 @@ function applyInit(init) {
   }
   const cal = init.calibration;
   S.calibOn = !!cal;
+  S.calibTouched = !!cal;
   S.calibFrame = cal ? cal.frame : Math.min(S.frame + 1, S.info.frame_count - 1);
   S.calib = {};
   for (const n of S.info.calibration_joints) {
@@ -162,8 +163,15 @@ function draw() {
       class: "handle" + (S.selected === n ? " selected" : ""), fill: COLOURS[side(n)],
       "fill-opacity": 0.85, "stroke-width": 1.5 * k, "data-joint": n }, handles);
     c.addEventListener("pointerdown", (ev) => startDrag(ev, n));
-    const t = el("text", { x: P[n][0] + (HANDLE_PX + 3) * k, y: P[n][1] - (HANDLE_PX - 2) * k,
-      class: "handle-label", "font-size": LABEL_PX * k, "stroke-width": 3 * k }, handles);
+    // Right-side labels to the left of their handle, left-side ones to the right, so that
+    // the pairs do not overlap; the pelvis, between the hips, is labelled below.
+    const sd = side(n), gap = (HANDLE_PX + 3) * k;
+    const pos = n === "pelvis"
+      ? { x: P[n][0], y: P[n][1] + gap + LABEL_PX * k, "text-anchor": "middle" }
+      : { x: P[n][0] + (sd === "r" ? -gap : gap), y: P[n][1] - (HANDLE_PX - 2) * k,
+          "text-anchor": sd === "r" ? "end" : "start" };
+    const t = el("text", Object.assign(pos, { class: "handle-label", "font-size": LABEL_PX * k,
+      "stroke-width": 3 * k }), handles);
     t.textContent = label(n);
   }
   updateJointTable();
@@ -229,6 +237,7 @@ function onPointerMove(ev) {
   }
   const [wx, wy] = toWorld(ev);
   const W = S.info.width, H = S.info.height;
+  if (S.view === "calib") S.calibTouched = true;
   points()[drag.joint] = [Math.min(W - 1, Math.max(0, round1(wx + drag.dx))),
                           Math.min(H - 1, Math.max(0, round1(wy + drag.dy)))];
   draw();
@@ -300,6 +309,8 @@ function buildWidthTable() {
     const tr = body.insertRow();
     tr.dataset.segment = seg;
     const a = tr.insertCell(); a.textContent = seg; a.className = side(seg);
+    const s = S.info.segments.indexOf(seg);
+    a.title = `${S.info.joints[S.info.parents[s + 1]]} → ${seg}`;
     const input = document.createElement("input");
     input.type = "number"; input.min = "1"; input.step = "1"; input.id = "width-" + seg;
     input.value = S.widths[seg] != null ? S.widths[seg] : "";
@@ -456,7 +467,13 @@ async function main() {
     const k = parseInt($("frame").value, 10);
     if (k >= 0 && k < S.info.frame_count) { S.frame = k; setView("main"); }
   };
-  $("calib-on").onchange = () => { S.calibOn = $("calib-on").checked; syncCalibControls(); };
+  $("calib-on").onchange = () => {
+    S.calibOn = $("calib-on").checked;
+    if (S.calibOn && !S.calibTouched) {  // start from where the joints are now
+      for (const n of S.info.calibration_joints) if (S.joints[n]) S.calib[n] = S.joints[n].slice();
+    }
+    syncCalibControls();
+  };
   $("calib-frame").onchange = () => {
     const k = parseInt($("calib-frame").value, 10);
     if (k >= 0 && k < S.info.frame_count) { S.calibFrame = k; if (S.view === "calib") setView("calib"); }
