@@ -121,6 +121,19 @@ def test_write_auto_init(photo, tmp_path):
     assert parsed.frame == 0
 
 
+def test_auto_init_for_video(photo, tmp_path):
+    import cv2
+
+    frame, _ = photo
+    video = tmp_path / "video"
+    video.mkdir()
+    for k in range(2):
+        cv2.imwrite(str(video / f"{k:03d}.png"), frame)
+    path = autoinit.auto_init_for_video(video, tmp_path / "out", frame=1)
+    assert path == tmp_path / "out" / "INIT.json"
+    assert json.loads(path.read_text())["frame"] == 1
+
+
 def test_no_person_is_a_user_error():
     pytest.importorskip("mediapipe")
     with pytest.raises(UserError, match="no person"):

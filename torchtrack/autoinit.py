@@ -237,6 +237,19 @@ def write_auto_init(frame: np.ndarray, out_path: str | os.PathLike, frame_index:
     return data
 
 
+def auto_init_for_video(video: str | os.PathLike, out_dir: str | os.PathLike, frame: int = 0
+                        ) -> Path:
+    """:func:`write_auto_init` on frame ``frame`` of ``video``, into ``out_dir/INIT.json``.
+
+    What ``tools/track.py --auto-init`` uses. Returns the path written.
+    """
+    from .video import VideoReader
+
+    out_path = Path(out_dir) / "INIT.json"
+    write_auto_init(VideoReader(video).read(int(frame)), out_path, frame_index=int(frame))
+    return out_path
+
+
 @contextlib.contextmanager
 def _quiet_stderr():
     """Silence file descriptor 2 for a moment: MediaPipe's C++ side (TFLite, absl logging
@@ -263,5 +276,5 @@ def _check_frame(frame_bgr: object) -> np.ndarray:
     return arr
 
 
-__all__ = ["detect_init", "write_auto_init", "detect_landmarks", "landmarks_to_joints",
+__all__ = ["detect_init", "write_auto_init", "auto_init_for_video", "detect_landmarks", "landmarks_to_joints",
            "joint_visibility", "available", "INSTALL_HINT"]
