@@ -57,8 +57,40 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="folder holding mocap/ and photos/ (default: ../shared/data)")
     p.add_argument("--only", nargs="+", metavar="NAME", help="render only these sequences")
     p.add_argument("--size", default="640x480", help="WxH pixels (640x480)")
+    p.add_argument("--contact-sheet", metavar="PNG",
+                   help="also write a grid of 320x240 thumbnails of the suite's frames")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     return p.parse_args(argv)
+
+
+def contact_sheet(suite: Path, names: list[str], path: Path, cols: int = 4,
+                  thumb: tuple[int, int] = (320, 240)) -> None:
+    """Thumbnails of frames at 1/3 and 2/3 of each sequence (and the rest pose of the first),
+    labelled, ``cols`` to a row; at most 12."""
+    import cv2
+    import numpy as np
+
+    from torchtrack.video import VideoReader
+
+    tiles = []
+    for name in names:
+        reader = VideoReader(suite / name / "video.mp4")
+        picks = ([0] if not tiles else []) + [len(reader) // 3, 2 * len(reader) // 3]
+        for i in picks:
+            if len(tiles) == 12:
+                break
+            img = cv2.resize(reader.read(min(i, len(reader) - 1)), thumb,
+                             interpolation=cv2.INTER_AREA)
+            cv2.putText(img, f"{name} #{i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                        (0, 0, 0), 3, cv2.LINE_AA)
+            cv2.putText(img, f"{name} #{i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                        (255, 255, 255), 1, cv2.LINE_AA)
+            tiles.append(img)
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.concatenate(tiles[r:r + cols], 1) for r in range(0, len(tiles), cols)]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.concatenate(rows, 0), [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
 def main(argv=None) -> int:
@@ -114,6 +146,8 @@ def main(argv=None) -> int:
             suite["sequences"] = sorted(merged, key=lambda s: names.index(s["name"])
                                         if s["name"] in names else len(names))
         (out / "suite.json").write_text(json.dumps(suite, indent=1) + "\n")
+        if args.contact_sheet:
+            contact_sheet(out, [s["name"] for s in suite["sequences"]], Path(args.contact_sheet))
     except UserError as e:
         print(f"make_suite.py: {e}", file=sys.stderr)
         return 2
