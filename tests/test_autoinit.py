@@ -62,6 +62,22 @@ def test_head_falls_back_to_the_ears_when_the_face_is_unsure():
     assert autoinit.joint_visibility(vis)[JOINT_INDEX["head"]] == pytest.approx(0.2)
 
 
+def test_a_figure_seen_from_behind_is_turned_to_face_the_camera():
+    joints = autoinit.landmarks_to_joints(standing_landmarks())
+    same, swapped = autoinit.face_the_camera(joints)
+    assert not swapped
+    np.testing.assert_array_equal(same, joints)
+    mirrored = joints[list(autoinit.SIDE_SWAP)]  # r_ labels on the image right
+    fixed, swapped = autoinit.face_the_camera(mirrored)
+    assert swapped
+    np.testing.assert_array_equal(fixed, joints)
+    # Only the hips mirrored: ambiguous, left alone.
+    partly = joints.copy()
+    partly[[JOINT_INDEX["r_hip"], JOINT_INDEX["l_hip"]]] = partly[[JOINT_INDEX["l_hip"],
+                                                                  JOINT_INDEX["r_hip"]]]
+    assert not autoinit.face_the_camera(partly)[1]
+
+
 def test_the_mapping_gives_a_valid_rest_pose():
     annotation = pytest.importorskip("torchtrack.annotation")
     joints = autoinit.landmarks_to_joints(standing_landmarks())

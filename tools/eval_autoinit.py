@@ -39,6 +39,23 @@ MPII_JOINTS = ("r_ankle", "r_knee", "r_hip", "l_hip", "l_knee", "l_ankle", "pelv
                "l_wrist")
 
 
+class SwappedJoints(np.ndarray):
+    """(16, 2) detected joints that remember whether their sides were swapped."""
+
+    def __new__(cls, joints: np.ndarray, swapped: bool):
+        obj = np.asarray(joints).view(cls)
+        obj.swapped = swapped
+        return obj
+
+    def __array_finalize__(self, obj):
+        self.swapped = getattr(obj, "swapped", False)
+
+
+def _tag(name: str, pred) -> str:
+    return name + (" [left/right swapped to face the camera]"
+                   if getattr(pred, "swapped", False) else "")
+
+
 def _person_height(points: np.ndarray) -> float:
     return float(np.ptp(points[:, 1])) if len(points) > 1 else float("nan")
 
@@ -66,7 +83,7 @@ def eval_coco(folder: Path, detect) -> list[tuple[str, dict[str, float], float]]
             rows.append((image["file_name"], {}, float("nan")))
             continue
         gt, height = min(people, key=lambda p: np.median(list(_errors(pred, p[0]).values())))
-        rows.append((image["file_name"], _errors(pred, gt), height))
+        rows.append((_tag(image["file_name"], pred), _errors(pred, gt), height))
     return rows
 
 
@@ -80,7 +97,8 @@ def eval_mpii(folder: Path, detect) -> list[tuple[str, dict[str, float], float]]
         if pred is None:
             rows.append((ann["image"], {}, float("nan")))
             continue
-        rows.append((ann["image"], _errors(pred, gt), _person_height(joints[vis > 0])))
+        rows.append((_tag(ann["image"], pred), _errors(pred, gt),
+                     _person_height(joints[vis > 0])))
     return rows
 
 
@@ -95,7 +113,7 @@ def eval_suite(suite: Path, detect_frame) -> list[tuple[str, dict[str, float], f
         gt = {n: np.asarray(init["joints"][n], dtype=np.float64) for n in JOINTS}
         pred = detect_frame(frame)
         height = _person_height(np.stack(list(gt.values())))
-        rows.append((seq.name, _errors(pred, gt) if pred is not None else {}, height))
+        rows.append((_tag(seq.name, pred), _errors(pred, gt) if pred is not None else {}, height))
     return rows
 
 
@@ -138,11 +156,11 @@ def main(argv: list[str] | None = None) -> int:
             raise UserError(autoinit.INSTALL_HINT)
 
         def detect_frame(frame):
-            try:
-                lm, vis = autoinit.detect_landmarks(frame)
+            try:  # what detect_init returns, before its rest-pose check and clipping
+                joints, _, swapped = autoinit.detect_joints(frame)
             except UserError:
                 return None
-            return autoinit.landmarks_to_joints(lm, vis)
+            return SwappedJoints(joints, swapped)
 
         def detect(path: Path):
             frame = cv2.imread(str(path), cv2.IMREAD_COLOR)

@@ -153,6 +153,39 @@ def landmarks_to_joints(landmarks_uv: np.ndarray, visibility: np.ndarray | None 
     return joints
 
 
+def face_the_camera(joints_uv: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Swap left and right when the detector saw the subject from behind.
+
+    The first frame shows the subject facing the camera (INTERFACE.md), so the subject's right
+    shoulder and hip lie on the image left of their left ones (across the torso: the side
+    ``(up_v, -up_u)`` of the pelvis -> neck direction ``up``). A detector unsure of the facing
+    direction (a plain or synthetic figure) may mirror the labels; when both the shoulders
+    and the hips are mirrored, every ``r_`` joint is swapped with its ``l_`` joint.
+
+    Args:
+        joints_uv: ``(16, 2)`` pixels.
+
+    Returns:
+        ``(joints_uv (16, 2), swapped)``.
+    """
+    j = np.asarray(joints_uv, dtype=np.float64)
+    up = j[JOINT_INDEX["neck"]] - j[JOINT_INDEX["pelvis"]]
+    towards_right = np.array([up[1], -up[0]])
+
+    def right_of(a: str, b: str) -> bool:
+        return float((j[JOINT_INDEX[a]] - j[JOINT_INDEX[b]]) @ towards_right) > 0
+
+    if right_of("r_shoulder", "l_shoulder") or right_of("r_hip", "l_hip"):
+        return j, False
+    return j[list(SIDE_SWAP)], True
+
+
+# JOINTS index order with every r_ joint and its l_ joint exchanged.
+SIDE_SWAP: tuple[int, ...] = tuple(
+    JOINT_INDEX["l_" + n[2:]] if n.startswith("r_") else
+    JOINT_INDEX["r_" + n[2:]] if n.startswith("l_") else i for i, n in enumerate(JOINTS))
+
+
 def joint_visibility(visibility: np.ndarray) -> np.ndarray:
     """``(33,)`` MediaPipe visibility -> ``(16,)`` per joint (derived joints: their sources' min)."""
     vis = np.asarray(visibility, dtype=np.float64)
@@ -167,6 +200,19 @@ def joint_visibility(visibility: np.ndarray) -> np.ndarray:
     out[JOINT_INDEX["head"]] = max(min(vis[MP_L_EYE], vis[MP_R_EYE], vis[MP_MOUTH_L],
                                        vis[MP_MOUTH_R]), min(vis[MP_L_EAR], vis[MP_R_EAR]))
     return out
+
+
+def detect_joints(frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Detect, map to our joints and turn to face the camera (no rest-pose check).
+
+    Returns:
+        ``(joints_uv (16, 2), visibility (16,), swapped)``; ``swapped``: left and right
+        were exchanged by :func:`face_the_camera`.
+    """
+    landmarks_uv, visibility = detect_landmarks(frame_bgr)
+    joints, swapped = face_the_camera(landmarks_to_joints(landmarks_uv, visibility))
+    joint_vis = joint_visibility(visibility)
+    return joints, joint_vis[list(SIDE_SWAP)] if swapped else joint_vis, swapped
 
 
 def detect_init(frame_bgr: np.ndarray, frame: int = 0, strict: bool = True) -> dict:
@@ -192,10 +238,12 @@ def detect_init(frame_bgr: np.ndarray, frame: int = 0, strict: bool = True) -> d
 
     frame_bgr = _check_frame(frame_bgr)
     h, w = frame_bgr.shape[:2]
-    landmarks_uv, visibility = detect_landmarks(frame_bgr)
-    joints = landmarks_to_joints(landmarks_uv, visibility)
+    joints, joint_vis, swapped = detect_joints(frame_bgr)
     warnings: list[str] = []
-    unsure = [n for n, v in zip(JOINTS, joint_visibility(visibility)) if v < UNSURE_VISIBILITY]
+    if swapped:
+        warnings.append("auto-init saw the subject from behind and swapped left and right "
+                        "(the first frame must face the camera): check the sides")
+    unsure = [n for n, v in zip(JOINTS, joint_vis) if v < UNSURE_VISIBILITY]
     if unsure:
         warnings.append("auto-init is unsure of " + ", ".join(unsure) + ": check them")
     clipped = np.clip(joints, [0.0, 0.0], [w - 1.0, h - 1.0])
@@ -276,5 +324,6 @@ def _check_frame(frame_bgr: object) -> np.ndarray:
     return arr
 
 
-__all__ = ["detect_init", "write_auto_init", "auto_init_for_video", "detect_landmarks", "landmarks_to_joints",
+__all__ = ["detect_init", "write_auto_init", "auto_init_for_video", "detect_joints",
+           "detect_landmarks", "face_the_camera", "landmarks_to_joints",
            "joint_visibility", "available", "INSTALL_HINT"]
