@@ -171,10 +171,60 @@ def test_app_refuses_a_frame_outside_the_video(tmp_path):
         AnnotateApp(make_video(tmp_path / "v", 2), tmp_path / "INIT.json", frame=2)
 
 
-def test_command_line_user_error(tmp_path):
-    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "annotate.py"),
-                           str(tmp_path / "missing.mp4"), "--no-browser"],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [f"annotate: video not found: "
-                                                f"{tmp_path / 'missing.mp4'}"]
+def test_command_line_user_errors(tmp_path, capsys):
+    tool = _load_tool()
+    assert tool.main([str(tmp_path / "missing.mp4"), "--no-browser"]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        f"annotate: video not found: {tmp_path / 'missing.mp4'}"]
+    video = make_video(tmp_path / "video")
+    assert tool.main([str(video), "--frame", "7", "--no-browser"]) == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "annotate: --frame 7 is outside the video (it has 3 frames)"]
+
+
+def _load_tool():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("annotate_tool", ROOT / "tools" / "annotate.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_starting_guess_order(tmp_path, monkeypatch):
+    pytest.importorskip("torchtrack.annotation")
+    from torchtrack import autoinit
+    from torchtrack.video import VideoReader
+
+    tool = _load_tool()
+    reader = VideoReader(make_video(tmp_path / "video"))
+    out = tmp_path / "INIT.json"
+    monkeypatch.setattr(autoinit, "_load_pose_module",
+                        lambda: (_ for _ in ()).throw(autoinit.UserError(autoinit.INSTALL_HINT)))
+    initial, guess, note = tool.starting_guess(reader, 0, out, auto_init=True)
+    assert (initial, guess) == (None, "template") and "torchtrack[autoinit]" in note
+    saved = template_init((W, H), 2)
+    out.write_text(json.dumps(saved))
+    assert tool.starting_guess(reader, 0, out, auto_init=True)[:2] == (saved, "file")
+    out.write_text("{broken")
+    initial, guess, note = tool.starting_guess(reader, 0, out, auto_init=False)
+    assert guess == "template" and str(out) in note
+
+
+@pytest.mark.slow
+def test_command_line_serves_the_page(tmp_path):
+    video = make_video(tmp_path / "video")
+    proc = subprocess.Popen([sys.executable, str(ROOT / "tools" / "annotate.py"), str(video),
+                             "--frame", "2", "--out", str(tmp_path / "INIT.json"), "--no-browser"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("annotate: open http://127.0.0.1:"), line
+        url = line.split()[2]
+        status, body, _ = get(url + "api/state")
+        assert status == 200 and json.loads(body)["frame"] == 2
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+        proc.stdout.close()
+        proc.stderr.close()

@@ -29,6 +29,7 @@ MediaPipe's normalised landmark x in [0, 1] spans the image's edges, so ``u = x 
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import json
 import os
 import warnings
@@ -71,12 +72,11 @@ def _load_pose_module():
 
 
 def available() -> bool:
-    """Whether the auto-initialiser can run (MediaPipe is installed)."""
+    """Whether MediaPipe is installed (looked up, not imported: importing it takes a second)."""
     try:
-        _load_pose_module()
-    except UserError:
+        return importlib.util.find_spec("mediapipe") is not None
+    except (ImportError, ValueError):
         return False
-    return True
 
 
 def detect_landmarks(frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
