@@ -146,14 +146,18 @@ def test_view3d_video_and_contact_sheet(tmp_path):
 
 def test_plots_and_write_visuals(tmp_path):
     write_synthetic_results(tmp_path / "res", frames=20, lost=True, video=True)
-    a = cv2.imread(str(plot_angles(tmp_path / "res", tmp_path / "angles.png")))
-    s = cv2.imread(str(plot_scores(tmp_path / "res", tmp_path / "scores.png")))
-    assert a is not None and s is not None
-    for img in (a, s):  # curves in the side colours (matplotlib is RGB, cv2 BGR)
-        assert _has_colour(img, RIGHT_BGR, 60) and _has_colour(img, LEFT_BGR, 60)
     written = write_visuals(tmp_path / "res", video=tmp_path / "video.mp4")
     assert set(written) == {"overlay", "view3d", "still3d", "angles", "scores"}
     assert written["view3d"].name == "view3d.png"
     assert len(_read_all(written["overlay"])) == 20
     for key in ("view3d", "still3d", "angles", "scores"):
         assert cv2.imread(str(written[key])) is not None
+    for key in ("angles", "scores"):  # curves in the side colours (matplotlib RGB, cv2 BGR)
+        img = cv2.imread(str(written[key]))
+        assert _has_colour(img, RIGHT_BGR, 60) and _has_colour(img, LEFT_BGR, 60)
+    with pytest.raises(UserError, match="angles.csv"):
+        plot_angles(read_results(tmp_path / "res").__class__(
+            np.arange(2), np.zeros((2, 16, 2)), None, None, None), tmp_path / "a.png")
+    with pytest.raises(UserError, match="scores.csv"):
+        plot_scores(read_results(tmp_path / "res").__class__(
+            np.arange(2), np.zeros((2, 16, 2)), None, None, None), tmp_path / "s.png")

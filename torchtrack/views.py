@@ -418,6 +418,7 @@ def plot_angles(results, path: str | os.PathLike) -> Path:
         raise UserError("the results have no angles.csv: there are no angles to plot")
     plt = _pyplot()
     fig, axes = plt.subplots(len(LIMBS), 3, figsize=(12, 11), sharex=True, squeeze=False)
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.05, top=0.92, hspace=0.32, wspace=0.16)
     for r, (limb, segs) in enumerate(LIMBS):
         for c, seg in enumerate(segs):
             ax = axes[r, c]
@@ -426,16 +427,16 @@ def plot_angles(results, path: str | os.PathLike) -> Path:
             free = ("z", "x") if REST_AXIS[s] == 1 else ("z", "y")
             for name, style in zip(free, ("-", "--")):
                 ax.plot(res.frames, res.angles_deg[:, s, "zyx".index(name)], style,
-                        color=colour, lw=1.4, label=f"{name}")
-            ax.set_title(f"{limb}: {SEGMENT_TITLES[seg]} ({seg})", fontsize=9)
+                        color=colour, lw=1.4)
+            ax.set_title(f"{limb}: {SEGMENT_TITLES[seg]} ({seg}), "
+                         f"{free[0]} solid, {free[1]} dashed", fontsize=9)
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=7, loc="best", framealpha=0.6)
             if c == 0:
                 ax.set_ylabel("degrees")
     for ax in axes[-1]:
         ax.set_xlabel("frame")
-    fig.suptitle("Joint angles relative to the parent segment (Euler z, y, x)")
-    fig.tight_layout()
+    fig.suptitle("Joint angles relative to the parent segment (Euler z, y, x; degrees)\n"
+                 "red: subject's right, blue: left, green: centre line")
     return _savefig(fig, path)
 
 
@@ -446,6 +447,7 @@ def plot_scores(results, path: str | os.PathLike) -> Path:
         raise UserError("the results have no scores.csv: there are no scores to plot")
     plt = _pyplot()
     fig, axes = plt.subplots(4, 4, figsize=(12, 8), sharex=True, sharey=True)
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.07, top=0.91, hspace=0.3, wspace=0.08)
     for j, ax in enumerate(axes.ravel()):
         ax.plot(res.frames, res.scores[:, j], color=_rgb(JOINT_BGR[j]), lw=1.2)
         ax.set_title(JOINTS[j], fontsize=9)
@@ -456,7 +458,6 @@ def plot_scores(results, path: str | os.PathLike) -> Path:
     for ax in axes[:, 0]:
         ax.set_ylabel("score")
     fig.suptitle("Match score per joint (1 = the template's colours exactly)")
-    fig.tight_layout()
     return _savefig(fig, path)
 
 
