@@ -23,6 +23,10 @@ Mapping (MediaPipe's 33 landmarks, whose "left" is the subject's left, as ours):
   12 cm). When the face landmarks are unsure, it falls back to continuing the line
   neck -> ear centre to the skeleton's head length.
 
+The first frame faces the camera (INTERFACE.md), so when MediaPipe mirrors the sides of the
+figure (both shoulders and hips with ``r_`` on the image right, as it does on plain or
+synthetic figures), :func:`face_the_camera` swaps left and right and ``detect_init`` says so.
+
 Pixels follow INTERFACE.md: the centre of pixel (i, j) is (u, v) = (i, j), u right, v down.
 MediaPipe's normalised landmark x in [0, 1] spans the image's edges, so ``u = x * W - 0.5``.
 """
