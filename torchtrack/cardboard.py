@@ -22,9 +22,11 @@ Conventions (owned here)
   ``u = f x / z + cx``, ``v = f y / z + cy`` — the paper's per-pixel scale ``s_p = z_p / f``.
 * Rectangles are indexed like segments (``s = joint - 1``, ``skeleton.SEGMENTS``); index
   ``ROOT = S`` is the pelvis rectangle (origin the pelvis, rest frame the root frame).
-* Frame maps are padded by one pixel on every side and flattened: padded index
-  ``(v + 1) (W + 2) + (u + 1)``. The border and every pixel that may not be sampled (claimed)
-  hold the sentinel bin ``K``, so "outside the frame" costs no extra test in the hot loop.
+* Frame maps are padded to a square of side ``D = max(H, W) + 2`` (one pixel before the frame,
+  the rest after) and flattened: padded index ``(v + 1) D + (u + 1)``. The padding and every
+  pixel that may not be sampled (claimed) hold the sentinel bin ``K``, so "outside the frame"
+  costs no test in the hot loop: both coordinates are clamped to ``[-1, D - 2]`` by one scalar
+  clamp and land on the padding.
 """
 from __future__ import annotations
 
@@ -63,6 +65,8 @@ class Template:
             deforms and places every pixel.
         sqrt_ref: ``(K + 1,)`` ``sqrt(ref_hist)`` with a 0 appended for the sentinel bin.
         weight_total: ``()`` sum of ``weight``.
+        radius: ``()`` largest ``|local|``: a candidate whose origin is nearer the camera than
+            ``radius + NEAR_M`` may have pixels behind it and is scored 0 by :func:`score_poses`.
     """
     local: torch.Tensor
     colors: torch.Tensor
@@ -73,6 +77,7 @@ class Template:
     local_h: torch.Tensor
     sqrt_ref: torch.Tensor
     weight_total: torch.Tensor
+    radius: torch.Tensor
 
     @staticmethod
     def make(local, colors, bins, weight, along, ref_hist) -> "Template":
@@ -80,7 +85,7 @@ class Template:
         local_h = torch.cat([local.T, local.new_ones(1, local.shape[0])], 0)
         sqrt_ref = torch.cat([ref_hist.clamp_min(0).sqrt(), ref_hist.new_zeros(1)])
         return Template(local, colors, bins, weight, along, ref_hist, local_h.contiguous(),
-                        sqrt_ref, weight.sum())
+                        sqrt_ref, weight.sum(), local.norm(dim=-1).max())
 
     @property
     def num_pixels(self) -> int:
@@ -398,24 +403,28 @@ def splat_claimed(claimed: torch.Tensor, uv_px: torch.Tensor, radius: int = 1) -
 class FrameMaps:
     """What every candidate of one frame (and one tracking step) looks up.
 
-    Padded, flattened maps (``(H + 2) * (W + 2)``, see the module convention):
+    Padded, flattened square maps (``D * D``, ``D = max(H, W) + 2``, the module convention):
         bins: colour bins, ``uint8`` when ``K < 255`` (else int32); ``K`` on the border and on
             claimed pixels.
         fg: ``uint8`` foreground probability times 255 (0 on the border / claimed), or None.
         depth: ``float16`` depth buffer plus the occlusion margin (``inf`` = nothing placed),
             or None. float16 is exact to about 2 mm at 4 m, well inside any useful margin.
-        height, width: the frame's ``H``, ``W``; num_bins: ``K``.
+        height, width: the frame's ``H``, ``W``; side: ``D``; num_bins: ``K``.
     """
     bins: torch.Tensor
     fg: torch.Tensor | None
     depth: torch.Tensor | None
     height: int
     width: int
+    side: int
     num_bins: int
 
 
 def _pad_flat(x: torch.Tensor, value) -> torch.Tensor:
-    return nn.functional.pad(x[None], (1, 1, 1, 1), value=value)[0].reshape(-1)
+    """``(H, W) -> (D * D,)`` padded square map (module convention)."""
+    side = max(x.shape) + 2
+    pad = (1, side - 1 - x.shape[1], 1, side - 1 - x.shape[0])
+    return nn.functional.pad(x[None], pad, value=value)[0].reshape(-1)
 
 
 def prepare_frame(bins: torch.Tensor, *, fg: torch.Tensor | None = None,
@@ -453,7 +462,8 @@ def prepare_frame(bins: torch.Tensor, *, fg: torch.Tensor | None = None,
     if depth_buffer is not None:
         check_tensor(depth_buffer, "depth_buffer", [height, width], finite=False)
         depth_map = _pad_flat((depth_buffer + margin_m).to(torch.float16), math.inf)
-    return FrameMaps(_pad_flat(small, k), fg_map, depth_map, height, width, k)
+    return FrameMaps(_pad_flat(small, k), fg_map, depth_map, height, width,
+                     max(height, width) + 2, k)
 
 
 # --------------------------------------------------------------------------------------------
@@ -490,12 +500,17 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
     if maps.depth is not None and depth is not None:
         hidden = maps.depth.index_select(0, flat.reshape(-1)).view(n, p) < depth
         got = got.masked_fill(hidden, k)
-    counts = weight.new_zeros(n, k + 1).scatter_add_(1, got.long(), weight.expand(n, p))
+    # Empty bins start at a tiny normal number, not 0: sqrt(0) is ~30x slower than sqrt(x)
+    # on some x86 CPUs (measured here), and 1e-30 changes no score by more than 1e-14.
+    counts = torch.full((n, k + 1), _COUNT_FLOOR, dtype=weight.dtype, device=weight.device)
+    counts.scatter_add_(1, got.long(), weight.expand(n, p))
     valid_w = (template.weight_total - counts[:, k]).clamp_min(0)      # (N,)
     denom = valid_w.clamp_min(torch.finfo(weight.dtype).tiny)
     bc = (counts.sqrt_() @ template.sqrt_ref) / denom.sqrt()
+    bc = torch.where(valid_w > 0, bc, torch.zeros_like(bc))
     same = got == template.bins.to(got.dtype)                          # (N, P)
-    agreement = same.to(weight.dtype) @ weight / denom
+    # bool -> float through a uint8 view: a plain byte conversion, ~5x faster on CPU.
+    agreement = same.view(torch.uint8).to(weight.dtype) @ weight / denom
     if maps.fg is not None:
         fg = maps.fg.index_select(0, flat.reshape(-1)).view(n, p)
         if hidden is not None:
@@ -508,15 +523,18 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
                   foreground.clamp(0, 1))
 
 
-def _padded_index(u: torch.Tensor, v: torch.Tensor, width: int, height: int) -> torch.Tensor:
-    """Padded flat index of each point's nearest pixel, ``(N, P)`` int32; border if outside.
+def _padded_index(uv_shifted: torch.Tensor, side: int) -> torch.Tensor:
+    """Padded flat index of each point's nearest pixel, padding where outside the frame.
 
-    Clamping to ``[-1, W]`` then shifting by ``1.5`` makes every value positive, so truncation
-    is the floor of ``u + 0.5`` in padded coordinates.
+    Args:
+        uv_shifted: ``(N, 2, P)`` pixel positions plus 1.5 (so every clamped value is positive
+            and truncation is the floor of ``u + 0.5`` in padded coordinates); clamped in place.
+
+    Returns:
+        ``(N, P)`` int32 indices into the ``D * D`` maps.
     """
-    ui = u.clamp(-1, width).add_(1.5).to(torch.int32)
-    vi = v.clamp(-1, height).add_(1.5).to(torch.int32)
-    return torch.add(ui, vi, alpha=width + 2)
+    uv_i = uv_shifted.clamp_(0.5, side - 0.5).to(torch.int32)          # (N, 2, P)
+    return torch.add(uv_i[:, 0], uv_i[:, 1], alpha=side)
 
 
 def score_candidates(maps: FrameMaps, uv_px: torch.Tensor, template: Template,
@@ -533,21 +551,32 @@ def score_candidates(maps: FrameMaps, uv_px: torch.Tensor, template: Template,
         :class:`Scores`.
     """
     check_tensor(uv_px, "uv_px", ["N", template.num_pixels, 2], finite=False)
-    u = uv_px[..., 0].nan_to_num(-math.inf)
-    v = uv_px[..., 1].nan_to_num(-math.inf)
-    return _score_index(maps, _padded_index(u, v, maps.width, maps.height), depth, template)
+    shifted = uv_px.nan_to_num(-math.inf).transpose(1, 2) + 1.5        # (N, 2, P)
+    return _score_index(maps, _padded_index(shifted, maps.side), depth, template)
+
+
+CPU_TILE = 512     # candidates per tile on CPU: the (tile, 3, P) intermediates stay in cache
+_COUNT_FLOOR = 1e-30
 
 
 def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
                 origin_cam: torch.Tensor, focal_px: float,
-                principal_px: tuple[float, float]) -> Scores:
+                principal_px: tuple[float, float], *, tile: int | None = None) -> Scores:
     """Deform, project and score every candidate pose in one pass (the tracker's hot loop).
 
-    What each candidate costs: one ``(3, 4) x (4, P)`` matmul (rotation and origin together),
-    a reciprocal and two multiply-adds per pixel, an int32 index, a ``uint8`` gather from the
-    per-frame bin map (outside/claimed pixels land on the sentinel bin, no tests), one
-    ``scatter_add`` into ``(N, K + 1)``, and two matrix-vector products (Bhattacharyya with
-    the precomputed ``sqrt(ref)``, agreement with the weights).
+    What each candidate costs: one ``(3, 4) x (4, P)`` product (camera matrix, rotation,
+    origin and the index shift folded into one ``(3, 4)`` per candidate, so it gives
+    ``(f x + cx z, f y + cy z, z)``), one division by depth, one clamp, an int32 index, a
+    ``uint8`` gather from the per-frame bin map (outside/claimed pixels land on the sentinel
+    bin, no tests), one ``scatter_add`` into ``(N, K + 1)``, and two matrix-vector products
+    (Bhattacharyya with the precomputed ``sqrt(ref)``, agreement with the weights).
+    A candidate whose origin is within ``template.radius + NEAR_M`` of the camera plane is
+    scored 0 (some of its pixels could be behind the camera).
+
+    On CPU the batch is cut into tiles of ``tile`` candidates (default ``CPU_TILE``) so that
+    every intermediate stays in the cache: the tiles are batches themselves, and at
+    ``P = 512`` a tile of 1024 runs about 1.5x faster than one 4096 batch. Elsewhere the whole
+    batch is one tile unless ``tile`` is given.
 
     Args:
         maps: the frame's :class:`FrameMaps`.
@@ -562,15 +591,33 @@ def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
     """
     check_tensor(rotation, "rotation", ["N", 3, 3])
     check_tensor(origin_cam, "origin_cam", [rotation.shape[0], 3])
-    pose = torch.cat([rotation, origin_cam[:, :, None]], 2)           # (N, 3, 4)
-    cam = torch.matmul(pose, template.local_h)                          # (N, 3, P)
-    x, y, z = cam.unbind(1)
-    inv = z.clamp_min(NEAR_M).reciprocal_().mul_(float(focal_px))       # (N, P)
-    u = torch.addcmul(x.new_full((), float(principal_px[0])), x, inv)
-    v = torch.addcmul(x.new_full((), float(principal_px[1])), y, inv)
-    flat = _padded_index(u, v, maps.width, maps.height)
-    flat.masked_fill_(z <= NEAR_M, 0)
-    return _score_index(maps, flat, z, template)
+    n = rotation.shape[0]
+    if tile is None:
+        tile = CPU_TILE if rotation.device.type == "cpu" else n
+    if n > tile > 0:
+        parts = [_score_poses_tile(maps, template, rotation[i:i + tile], origin_cam[i:i + tile],
+                                   focal_px, principal_px) for i in range(0, n, tile)]
+        return Scores(*(torch.cat(t) for t in zip(*(
+            (q.bhattacharyya, q.agreement, q.coverage, q.foreground) for q in parts))))
+    return _score_poses_tile(maps, template, rotation, origin_cam, focal_px, principal_px)
+
+
+def _score_poses_tile(maps: FrameMaps, template: Template, rotation: torch.Tensor,
+                      origin_cam: torch.Tensor, focal_px: float,
+                      principal_px: tuple[float, float]) -> Scores:
+    n, p = rotation.shape[0], template.num_pixels
+    f = float(focal_px)
+    shift = (float(principal_px[0]) + 1.5, float(principal_px[1]) + 1.5)
+    camera = rotation.new_tensor([[f, 0.0, shift[0]], [0.0, f, shift[1]], [0.0, 0.0, 1.0]])
+    pose = camera @ torch.cat([rotation, origin_cam[:, :, None]], 2)   # (N, 3, 4)
+    cam = torch.mm(pose.reshape(n * 3, 4), template.local_h).view(n, 3, p)
+    depth = cam[:, 2].clamp_min_(NEAR_M)                                # (N, P), in place
+    uv_shifted = cam[:, :2].div_(depth[:, None])                        # (N, 2, P), in place
+    scores = _score_index(maps, _padded_index(uv_shifted, maps.side), depth, template)
+    near = (origin_cam[:, 2] - template.radius) <= NEAR_M               # (N,)
+    zero = torch.zeros_like(scores.coverage)
+    return Scores(*(torch.where(near, zero, t) for t in (
+        scores.bhattacharyya, scores.agreement, scores.coverage, scores.foreground)))
 
 
 def score_candidates_reference(image: torch.Tensor, uv_px: torch.Tensor, template: Template, *,
