@@ -6,7 +6,8 @@ Convention (owned here):
   :func:`torchtrack.bvh.rig_joints` give 15 bone directions per frame, and the body is rebuilt
   from the pelvis with **our** proportions (``skeleton.BONE_FRACTIONS`` times the height), so
   the bone lengths are exactly constant and equal to what the tracker's model assumes. The
-  head top lies along neck -> rig head joint, one head length from the neck. The pelvis path
+  neck is the midpoint of the rig's shoulder (upper-arm) joints; the head top lies along
+  neck -> rig head joint, one head length from the neck. The pelvis path
   is the mocap root's, scaled by the ratio of our leg length to the mocap's.
 * World: the mocap's Y-up axes are turned into camera axes (x right, y down, z forward) by a
   half turn about x, ``(X, Y, Z) -> (X, -Y, -Z)`` (a rotation, so left stays left). The camera
@@ -212,6 +213,10 @@ def motion_from_bvh(bvh: BVH, opts: SynthOptions = SynthOptions()) -> SynthMotio
     H_m = opts.height_m
     lengths = np.asarray(sk.BONE_FRACTIONS) * H_m
     mocap = rig_joints(bvh, opts.rig) * np.array([1.0, -1.0, -1.0])  # Y-up -> camera axes
+    # Our neck joint is the base of the neck between the shoulders, where the shoulder
+    # segments start; rigs put their neck joint higher or lower, so take the midpoint.
+    mocap[:, sk.JOINT_INDEX["neck"]] = 0.5 * (mocap[:, sk.JOINT_INDEX["r_shoulder"]]
+                                              + mocap[:, sk.JOINT_INDEX["l_shoulder"]])
     start = _first_frame(mocap) if opts.start is None else opts.start
     if not 0 <= start < bvh.frames - 1:
         raise UserError(f"start {start} is outside the clip (it has {bvh.frames} frames)")
