@@ -209,6 +209,19 @@ def test_write_bvh_from_results_folder_floor_and_lost_frames(tmp_path):
     assert (got[:, JOINT_INDEX["head"], 1] > got[:, JOINT_INDEX["r_ankle"], 1] + 1.3).all()
 
 
+def test_leading_lost_frames_take_the_first_pose(tmp_path):
+    angles, lengths, root = synthetic_motion(6, seed=1)
+    j3 = plain_fk(angles, lengths, root)
+    j3[:2] = np.nan
+    path = tmp_path / "m.bvh"
+    path.write_text(bvh_text(j3, lengths, 30.0, units="m", origin="camera"))
+    got = bvhio_world_positions(path)
+    np.testing.assert_allclose(got[0], got[2], atol=1e-6)
+    np.testing.assert_allclose(got[2:], j3[2:] @ CAM_TO_BVH.T, atol=1e-3)
+    with pytest.raises(UserError, match="pelvis"):
+        bvh_text(np.full((3, 16, 3), np.nan), lengths, 30.0)
+
+
 def test_bvh_structure(tmp_path):
     write_synthetic_results(tmp_path / "res", frames=12, lost=False)
     text = write_bvh(tmp_path / "res", units="m", fps=24).read_text()
@@ -264,7 +277,8 @@ def test_fps_from_track_json_and_errors(tmp_path):
         write_bvh(tmp_path / "res")
 
 
-def test_cli(tmp_path):
+def test_cli(tmp_path, capsys):
+    import importlib.util
     import sys
     from pathlib import Path
     write_synthetic_results(tmp_path / "res", frames=5, lost=False)
@@ -273,9 +287,13 @@ def test_cli(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "res" / "motion.bvh").exists()
-    r = subprocess.run([sys.executable, str(tool), str(tmp_path / "nowhere")],
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+    spec = importlib.util.spec_from_file_location("export_bvh_tool", tool)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    capsys.readouterr()
+    assert mod.main([str(tmp_path / "nowhere")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
 
 
 # Debian's Blender 3.4 runs on Python 3.11, where its BVH importer's open(path, 'rU') fails;

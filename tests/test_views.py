@@ -161,3 +161,20 @@ def test_plots_and_write_visuals(tmp_path):
     with pytest.raises(UserError, match="scores.csv"):
         plot_scores(read_results(tmp_path / "res").__class__(
             np.arange(2), np.zeros((2, 16, 2)), None, None, None), tmp_path / "s.png")
+
+
+def test_view3d_tool(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location(
+        "view3d_tool", Path(__file__).resolve().parents[1] / "tools" / "view3d.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    write_synthetic_results(tmp_path / "res", frames=8, lost=False)
+    assert tool.main([str(tmp_path / "res"), "--frame", "3"]) == 0
+    assert cv2.imread(str(tmp_path / "res" / "view3d_3.png")) is not None
+    assert tool.main([str(tmp_path / "res")]) == 0
+    assert cv2.imread(str(tmp_path / "res" / "view3d.png")) is not None
+    capsys.readouterr()
+    assert tool.main([str(tmp_path / "res"), "--frame", "50"]) == 2
+    assert capsys.readouterr().err.startswith("error: frame 50")
