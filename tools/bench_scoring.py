@@ -61,13 +61,13 @@ def make_candidates(n: int, origin_uv: torch.Tensor, generator: torch.Generator)
     return rot, origin
 
 
-def time_best(fn, repeats: int) -> float:
+def time_best(fn, repeats: int, clock=time.perf_counter) -> float:
     fn()
     best = float("inf")
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best
 
 
@@ -88,8 +88,8 @@ def opencv_loop(frame, local, ref_hist_cv, rot, origin):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
-    ap.add_argument("--p-eval", type=int, default=0,
-                    help="score a fixed random subset of this many template pixels (0: all)")
+    ap.add_argument("--p-eval", type=int, nargs="*", default=[256, 128],
+                    help="also time N=4096 on fixed random subsets of this many pixels")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--loop-n", type=int, default=512, help="candidates timed in the loop")
     args = ap.parse_args()
@@ -98,8 +98,6 @@ def main() -> None:
     seg = JOINT_INDEX["spine"] - 1
     tpl = card.segment(seg)
     p_total = int((tpl.weight > 0).sum())
-    if args.p_eval:
-        tpl = random_subset(tpl, args.p_eval, torch.Generator().manual_seed(0))
     maps = prepare_frame(quantize_colors(torch.from_numpy(frame)))
     gen = torch.Generator().manual_seed(1)
 
@@ -114,18 +112,28 @@ def main() -> None:
     loop_rate = args.loop_n / t_loop
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, frame {W}x{H}, "
-          f"segment spine with {p_total} pixels, scored {tpl.num_pixels} per candidate")
-    last = None
-    for n in (256, 1024, 4096):
+          f"segment spine, P={p_total} template pixels; OpenCV loop {loop_rate:,.0f} "
+          f"candidates/s (best of {max(2, args.repeats // 3)} x {args.loop_n})")
+    print("  (wall: best wall-clock time; cpu: best process CPU time, the figure least "
+          "disturbed by other jobs on a shared machine)")
+
+    def measure(n, template):
         rot, org = make_candidates(n, joints[0], gen)
         with torch.inference_mode():
-            t = time_best(lambda: score_poses(maps, tpl, rot, org, F_PX, C_PX), args.repeats)
-        rate = n / t
-        print(f"N={n:5d}: {t * 1e3:7.2f} ms, {rate:12,.0f} candidates/s batched "
-              f"({rate / loop_rate:5.1f}x the loop)")
-        last = rate
-    print(f"N=4096 P={p_total if not args.p_eval else tpl.num_pixels}: {last:.0f} candidates/s "
-          f"batched, {loop_rate:.0f} loop, ratio {last / loop_rate:.1f}")
+            fn = lambda: score_poses(maps, template, rot, org, F_PX, C_PX)  # noqa: E731
+            wall = time_best(fn, args.repeats)
+            cpu = time_best(fn, args.repeats, time.process_time)
+        print(f"N={n:5d} P_eval={template.num_pixels:4d}: {wall * 1e3:7.2f} ms wall, "
+              f"{n / wall:11,.0f} candidates/s ({n / wall / loop_rate:5.1f}x the loop); "
+              f"cpu {cpu * 1e3:7.2f} ms")
+        return n / wall
+
+    for p_eval in args.p_eval:
+        measure(4096, random_subset(tpl, p_eval, torch.Generator().manual_seed(0)))
+    for n in (256, 1024, 4096):
+        last = measure(n, tpl)
+    print(f"N=4096 P={p_total}: {last:.0f} candidates/s batched, {loop_rate:.0f} loop, "
+          f"ratio {last / loop_rate:.1f}")
 
 
 if __name__ == "__main__":
