@@ -161,7 +161,7 @@ def _reference_depth(prim: Primitive, rays: np.ndarray) -> np.ndarray:
         h = np.clip((q @ ba) / max(ba @ ba, 1e-12), 0, 1)
         return np.linalg.norm(q - h[:, None] * ba, axis=-1) <= 1.0
 
-    ts = np.linspace(0.5, 6.0, 4000)
+    ts = np.linspace(1.5, 4.5, 1500)
     for k, rd in enumerate(rays):
         ins = inside(ts[:, None] * rd)
         if not ins.any():
@@ -176,20 +176,22 @@ def _reference_depth(prim: Primitive, rays: np.ndarray) -> np.ndarray:
 
 
 def test_raycast_against_reference():
-    size = (40, 30)
-    r = BodyRenderer(size, 40.0, (19.5, 14.5), 1.7, clothing_colors(0))
+    size = (32, 24)
     # an oblique capsule and an oblique ellipsoid, as the body builds them
-    pose = motion_from_bvh(load_bvh(DEMO_BVH), SynthOptions(size=size, length=50)).joints_cam[40]
+    pose = motion_from_bvh(load_bvh(DEMO_BVH), SynthOptions(length=50)).joints_cam[40]
     prims = body_primitives(pose, 1.7)
     for prim in (prims[0], prims[-5]):  # the chest ellipsoid, the left shin capsule
+        centre = 0.5 * (prim.a + prim.b)
+        f = 100.0  # zoomed in on the solid: the principal point moves it to the middle
+        principal = np.array([15.5, 11.5]) - f * centre[:2] / centre[2]
+        r = BodyRenderer(size, f, principal, 1.7, clothing_colors(0))
         depth, *_ = r.rasterize([prim])
-        rays = r.rays.reshape(-1, 3)
-        ref = _reference_depth(prim, rays).reshape(size[1], size[0])
+        ref = _reference_depth(prim, r.rays.reshape(-1, 3)).reshape(size[1], size[0])
         both = np.isfinite(ref) & np.isfinite(depth)
-        assert both.sum() > 5
+        assert both.sum() > 40
         # a ray grazing the surface may hit in one and miss in the other; nothing else differs
-        assert (np.isfinite(ref) != np.isfinite(depth)).sum() <= 0.15 * both.sum()
-        np.testing.assert_allclose(depth[both], ref[both], atol=2e-3)
+        assert (np.isfinite(ref) != np.isfinite(depth)).sum() <= 0.1 * both.sum()
+        np.testing.assert_allclose(depth[both], ref[both], atol=1e-5)
 
 
 def test_options(clip):

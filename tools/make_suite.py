@@ -65,26 +65,31 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def contact_sheet(suite: Path, names: list[str], path: Path, cols: int = 4,
                   thumb: tuple[int, int] = (320, 240)) -> None:
-    """Thumbnails of frames at 1/3 and 2/3 of each sequence (and the rest pose of the first),
-    labelled, ``cols`` to a row; at most 12."""
+    """Up to 12 labelled thumbnails, ``cols`` to a row: the first sequence's rest pose, then one
+    frame from the middle of every sequence, and a second from the hardest ones (listed last)
+    while there is room."""
     import cv2
     import numpy as np
 
     from torchtrack.video import VideoReader
 
+    fractions = {n: [0.55] for n in names}
+    if names:
+        fractions[names[0]] = [0.0, 0.55]
+    spare = 12 - sum(len(v) for v in fractions.values())
+    for n in reversed(names[1:]):
+        if spare <= 0:
+            break
+        fractions[n], spare = [0.35, 0.8], spare - 1
     tiles = []
     for name in names:
         reader = VideoReader(suite / name / "video.mp4")
-        picks = ([0] if not tiles else []) + [len(reader) // 3, 2 * len(reader) // 3]
-        for i in picks:
-            if len(tiles) == 12:
-                break
-            img = cv2.resize(reader.read(min(i, len(reader) - 1)), thumb,
-                             interpolation=cv2.INTER_AREA)
-            cv2.putText(img, f"{name} #{i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                        (0, 0, 0), 3, cv2.LINE_AA)
-            cv2.putText(img, f"{name} #{i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                        (255, 255, 255), 1, cv2.LINE_AA)
+        for frac in fractions[name][:max(0, 12 - len(tiles))]:
+            i = min(int(frac * len(reader)), len(reader) - 1)
+            img = cv2.resize(reader.read(i), thumb, interpolation=cv2.INTER_AREA)
+            for colour, width in (((0, 0, 0), 3), ((255, 255, 255), 1)):
+                cv2.putText(img, f"{name} {i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                            colour, width, cv2.LINE_AA)
             tiles.append(img)
     while len(tiles) % cols:
         tiles.append(np.zeros_like(tiles[0]))

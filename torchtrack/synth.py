@@ -561,9 +561,9 @@ class BodyRenderer:
         prims = body_primitives(joints_cam, self.height_m, self.short_sleeves)
         depth, material, normal, texuv = self.rasterize(prims)
         mask = material > 0
-        img = background.astype(np.float32) / 255.0
-        if gain != 1.0:
-            img *= 0.5 + 0.5 * gain
+        if getattr(self, "_bg_source", None) is not background:  # convert once per sequence
+            self._bg_source, self._bg = background, background.astype(np.float32) / 255.0
+        img = self._bg * (0.5 + 0.5 * gain) if gain != 1.0 else self._bg.copy()
         img[mask] = self.shade(material, normal, texuv, np.asarray(light_dir, np.float32), gain)
         img = cv2.GaussianBlur(img, (3, 3), 0.6)  # lens blur, softens the silhouette
         img *= 255.0
