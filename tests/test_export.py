@@ -111,7 +111,8 @@ def render_video(path, joints2d, fps=30.0):
             for j in range(1, len(JOINTS)):
                 a, b = uv[PARENTS[j]], uv[j]
                 if np.isfinite(a).all() and np.isfinite(b).all():
-                    colour = (60, 70, 150) if j >= 10 else (40, 120, 200) if j != 3 else (150, 180, 230)
+                    colour = ((60, 70, 150) if j >= 10 else (150, 180, 230) if j == 3
+                              else (40, 120, 200))
                     cv2.line(img, tuple(int(x) for x in a), tuple(int(x) for x in b), colour,
                              26 if j in (1, 2) else 16, cv2.LINE_AA)
             w.write(img)

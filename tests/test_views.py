@@ -79,9 +79,11 @@ def test_write_overlay_from_results_folder(tmp_path):
     assert cap.get(cv2.CAP_PROP_FPS) == pytest.approx(25, abs=0.5)
     # the fully lost frame is the plain video frame (20 * 2 grey); others carry red
     assert np.abs(frames[1].astype(int) - 40).max() < 12
-    assert _near(frames[0], (_standing()[JOINT_INDEX["r_elbow"]] + _standing()[JOINT_INDEX["r_wrist"]]) / 2 + [2, 0], RIGHT_BGR, tol=70)
+    forearm = (_standing()[JOINT_INDEX["r_elbow"]] + _standing()[JOINT_INDEX["r_wrist"]]) / 2
+    assert _near(frames[0], forearm + [2, 0], RIGHT_BGR, tol=70)
     # a bare array works too
-    assert write_overlay(tmp_path / "video.mp4", read_results(res).joints2d, tmp_path / "o2.mp4", fps=10) == 4
+    bare = read_results(res).joints2d
+    assert write_overlay(tmp_path / "video.mp4", bare, tmp_path / "o2.mp4", fps=10) == 4
 
 
 # ----------------------------------------------------------------------------- 3D view, plots
@@ -125,7 +127,7 @@ def test_render3d_upright_and_sides(tmp_path):
     # every joint of every frame is inside both panels
     for v in range(len(VIEW_YAWS_DEG)):
         uv, z = _view_project(j3, rig, v)
-        assert (z > 0).all() and (uv >= 0).all() and (uv[..., 0] < 240).all() and (uv[..., 1] < 240).all()
+        assert (z > 0).all() and (uv >= 0).all() and (uv < 240).all()
 
 
 def test_view3d_video_and_contact_sheet(tmp_path):

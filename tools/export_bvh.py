@@ -1,6 +1,7 @@
 """Write motion.bvh for a results folder.
 
-    python tools/export_bvh.py OUTDIR [--units cm|m] [--fps FPS] [--origin floor|camera] [--out FILE]
+    python tools/export_bvh.py OUTDIR [--units cm|m] [--fps FPS] [--origin floor|camera]
+                               [--out FILE]
 """
 from __future__ import annotations
 

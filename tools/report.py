@@ -148,7 +148,8 @@ def _video_block(name: str, mp4: Path, page: Path, assets: Path, caption: str,
 
 def _image_block(uri: str, caption: str, width: int | None = None) -> str:
     w = f' width="{width}"' if width else ""
-    return f'<figure><img src="{uri}"{w} alt="{_esc(caption)}"><figcaption>{caption}</figcaption></figure>'
+    return (f'<figure><img src="{uri}"{w} alt="{_esc(caption)}">'
+            f'<figcaption>{caption}</figcaption></figure>')
 
 
 def _legend() -> str:
@@ -186,7 +187,8 @@ def _meta_table(meta: dict) -> str:
             rows.append(f"<tr><th>{_esc(label)}</th><td>{_esc(v)}</td></tr>")
     out = "<table>" + "".join(rows) + "</table>"
     if meta.get("warnings"):
-        out += "<ul>" + "".join(f"<li class='warn'>{_esc(w)}</li>" for w in meta["warnings"]) + "</ul>"
+        out += ("<ul>" + "".join(f"<li class='warn'>{_esc(w)}</li>" for w in meta["warnings"]) +
+                "</ul>")
     lengths = meta.get("bone_lengths_m")
     if isinstance(lengths, dict):
         out += ("<h3 style='font-size:14px'>Bone lengths (m)</h3><table><tr>" +

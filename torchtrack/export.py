@@ -43,8 +43,8 @@ import numpy as np
 
 from .errors import UserError
 from .results import read_results
-from .skeleton import (ANKLE_HEIGHT_FRACTION, BONE_FRACTIONS, JOINT_INDEX, JOINTS, PARENTS,
-                       REST_AXIS, REST_SIGN, SEGMENTS)
+from .skeleton import (ANKLE_HEIGHT_FRACTION, JOINT_INDEX, JOINTS, PARENTS, REST_AXIS, REST_SIGN,
+                       SEGMENTS)
 
 UNITS = {"cm": 100.0, "m": 1.0}
 DEFAULT_FPS = 30.0
@@ -122,7 +122,6 @@ def inverse_kinematics(joints_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     p = np.asarray(joints_cam, dtype=np.float64)
     n = len(p)
-    rest = rest_directions()
     angles = np.zeros((n, len(SEGMENTS), 3))
     rot = np.broadcast_to(np.eye(3), (n, len(JOINTS), 3, 3)).copy()
     for j in range(1, len(JOINTS)):                     # parents before children
