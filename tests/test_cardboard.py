@@ -9,7 +9,7 @@ import torch
 from torchtrack.cardboard import (ROOT, CardboardRenderer, build_cardboard, deform_template,
                                   in_frame, new_depth_buffer, prepare_frame, random_subset,
                                   sample_colors, score_candidates, score_candidates_reference,
-                                  score_poses, splat_claimed, splat_depth)
+                                  score_poses, splat_claimed, splat_depth, splat_maps)
 from torchtrack.errors import UserError
 from torchtrack.histogram import quantize_colors
 from torchtrack.skeleton import JOINT_INDEX, S
@@ -252,3 +252,20 @@ def test_user_errors(generator):
         build_cardboard(frame, _joints(), torch.full((S,), -1.0), SCALE)
     with pytest.raises(UserError):
         build_cardboard(frame.float(), _joints(), torch.full((S,), 8.0), SCALE)
+
+
+def test_splat_maps_equals_prepare_from_buffers(generator):
+    frame, card = _build(generator)
+    bins = quantize_colors(frame)
+    fg = torch.rand(H, W, generator=generator, dtype=torch.float64)
+    uv = torch.rand(30, 2, generator=generator, dtype=torch.float64) * torch.tensor([W, H]) - 1
+    depth = torch.rand(30, generator=generator, dtype=torch.float64) + 1
+    empty = new_depth_buffer(H, W, depth)
+    maps = prepare_frame(bins, fg=fg, depth_buffer=empty, margin_m=0.05)
+    placed = splat_maps(maps, uv, depth, radius=1, claim=True)
+    claimed = splat_claimed(torch.zeros(H, W, dtype=torch.bool), uv, radius=1)
+    ref = prepare_frame(bins, fg=fg, claimed=claimed, depth_buffer=splat_depth(empty, uv, depth),
+                        margin_m=0.05)
+    assert torch.equal(placed.bins, ref.bins) and torch.equal(placed.fg, ref.fg)
+    assert torch.equal(placed.depth, ref.depth)
+    assert torch.equal(maps.bins, prepare_frame(bins).bins)   # the input maps are unchanged

@@ -22,11 +22,11 @@ Conventions (owned here)
   ``u = f x / z + cx``, ``v = f y / z + cy`` — the paper's per-pixel scale ``s_p = z_p / f``.
 * Rectangles are indexed like segments (``s = joint - 1``, ``skeleton.SEGMENTS``); index
   ``ROOT = S`` is the pelvis rectangle (origin the pelvis, rest frame the root frame).
-* Frame maps are padded to a square of side ``D = max(H, W) + 2`` (one pixel before the frame,
-  the rest after) and flattened: padded index ``(v + 1) D + (u + 1)``. The padding and every
-  pixel that may not be sampled (claimed) hold the sentinel bin ``K``, so "outside the frame"
-  costs no test in the hot loop: both coordinates are clamped to ``[-1, D - 2]`` by one scalar
-  clamp and land on the padding.
+* Frame maps are padded by one pixel on every side and flattened: padded index
+  ``(v + 1) (W + 2) + (u + 1)`` (``FrameMaps.stride = W + 2``). The border and every pixel that
+  may not be sampled (claimed) hold the sentinel bin ``K``, so "outside the frame" costs no
+  test in the hot loop: coordinates are clamped to ``[-1, W]`` and ``[-1, H]`` and land on the
+  border.
 """
 from __future__ import annotations
 
@@ -403,28 +403,32 @@ def splat_claimed(claimed: torch.Tensor, uv_px: torch.Tensor, radius: int = 1) -
 class FrameMaps:
     """What every candidate of one frame (and one tracking step) looks up.
 
-    Padded, flattened square maps (``D * D``, ``D = max(H, W) + 2``, the module convention):
+    Padded, flattened maps (``(H + 2) * (W + 2)``, see the module convention):
         bins: colour bins, ``uint8`` when ``K < 255`` (else int32); ``K`` on the border and on
             claimed pixels.
         fg: ``uint8`` foreground probability times 255 (0 on the border / claimed), or None.
         depth: ``float16`` depth buffer plus the occlusion margin (``inf`` = nothing placed),
             or None. float16 is exact to about 2 mm at 4 m, well inside any useful margin.
-        height, width: the frame's ``H``, ``W``; side: ``D``; num_bins: ``K``.
+        height, width: the frame's ``H``, ``W``; num_bins: ``K``.
+        margin_m: the occlusion margin already added to ``depth``.
     """
     bins: torch.Tensor
     fg: torch.Tensor | None
     depth: torch.Tensor | None
     height: int
     width: int
-    side: int
     num_bins: int
+    margin_m: float = 0.0
+
+    @property
+    def stride(self) -> int:
+        """Row stride of the padded maps, ``W + 2``."""
+        return self.width + 2
 
 
 def _pad_flat(x: torch.Tensor, value) -> torch.Tensor:
-    """``(H, W) -> (D * D,)`` padded square map (module convention)."""
-    side = max(x.shape) + 2
-    pad = (1, side - 1 - x.shape[1], 1, side - 1 - x.shape[0])
-    return nn.functional.pad(x[None], pad, value=value)[0].reshape(-1)
+    """``(H, W) -> ((H + 2) * (W + 2),)`` padded flat map (module convention)."""
+    return nn.functional.pad(x[None], (1, 1, 1, 1), value=value)[0].reshape(-1)
 
 
 def prepare_frame(bins: torch.Tensor, *, fg: torch.Tensor | None = None,
@@ -462,8 +466,42 @@ def prepare_frame(bins: torch.Tensor, *, fg: torch.Tensor | None = None,
     if depth_buffer is not None:
         check_tensor(depth_buffer, "depth_buffer", [height, width], finite=False)
         depth_map = _pad_flat((depth_buffer + margin_m).to(torch.float16), math.inf)
-    return FrameMaps(_pad_flat(small, k), fg_map, depth_map, height, width,
-                     max(height, width) + 2, k)
+    return FrameMaps(_pad_flat(small, k), fg_map, depth_map, height, width, k, float(margin_m))
+
+
+def splat_maps(maps: FrameMaps, uv_px: torch.Tensor, depth: torch.Tensor | None = None, *,
+               radius: int = 1, claim: bool = False) -> FrameMaps:
+    """Place a chosen segment into the frame maps (new maps; the input is unchanged).
+
+    Args:
+        maps: the current :class:`FrameMaps`.
+        uv_px: ``(M, 2)`` the placed segment's pixels (its deformed template).
+        depth: ``(M,)`` their depths; written as ``min(map, depth + maps.margin_m)`` into
+            ``maps.depth`` (which must exist: give ``prepare_frame`` a depth buffer).
+        radius: disk radius around each pixel (closes the gaps between template pixels).
+        claim: also mark the disks claimed (sentinel bin, foreground 0).
+
+    Returns:
+        :class:`FrameMaps`.
+    """
+    check_tensor(uv_px, "uv_px", ["M", 2], finite=False)
+    flat, keep = _splat_index(uv_px.nan_to_num(-1e9, -1e9, -1e9), maps.height, maps.width,
+                              radius)
+    # unpadded (v * W + u) -> padded ((v + 1) (W + 2) + (u + 1))
+    flat = flat + 2 * torch.div(flat, maps.width, rounding_mode="floor") + maps.stride + 1
+    flat = flat[keep]
+    new_depth, bins, fg = maps.depth, maps.bins, maps.fg
+    if depth is not None:
+        if maps.depth is None:
+            raise UserError("splat_maps needs maps prepared with a depth_buffer")
+        check_tensor(depth, "depth", [uv_px.shape[0]], finite=False)
+        n_disk = keep.numel() // max(uv_px.shape[0], 1)
+        vals = (depth.detach() + maps.margin_m).repeat_interleave(n_disk)[keep]
+        new_depth = maps.depth.scatter_reduce(0, flat, vals.to(maps.depth.dtype), reduce="amin")
+    if claim:
+        bins = bins.index_fill(0, flat, maps.num_bins)
+        fg = None if fg is None else fg.index_fill(0, flat, 0)
+    return FrameMaps(bins, fg, new_depth, maps.height, maps.width, maps.num_bins, maps.margin_m)
 
 
 # --------------------------------------------------------------------------------------------
@@ -523,18 +561,20 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
                   foreground.clamp(0, 1))
 
 
-def _padded_index(uv_shifted: torch.Tensor, side: int) -> torch.Tensor:
-    """Padded flat index of each point's nearest pixel, padding where outside the frame.
+def _padded_index(uv_shifted: torch.Tensor, width: int, height: int) -> torch.Tensor:
+    """Padded flat index of each point's nearest pixel, the border where outside the frame.
 
     Args:
         uv_shifted: ``(N, 2, P)`` pixel positions plus 1.5 (so every clamped value is positive
             and truncation is the floor of ``u + 0.5`` in padded coordinates); clamped in place.
 
     Returns:
-        ``(N, P)`` int32 indices into the ``D * D`` maps.
+        ``(N, P)`` int32 indices into the ``(H + 2) * (W + 2)`` maps.
     """
-    uv_i = uv_shifted.clamp_(0.5, side - 0.5).to(torch.int32)          # (N, 2, P)
-    return torch.add(uv_i[:, 0], uv_i[:, 1], alpha=side)
+    uv_shifted[:, 0].clamp_(0.5, width + 1.5)
+    uv_shifted[:, 1].clamp_(0.5, height + 1.5)
+    uv_i = uv_shifted.to(torch.int32)                                   # (N, 2, P)
+    return torch.add(uv_i[:, 0], uv_i[:, 1], alpha=width + 2)
 
 
 def score_candidates(maps: FrameMaps, uv_px: torch.Tensor, template: Template,
@@ -552,7 +592,7 @@ def score_candidates(maps: FrameMaps, uv_px: torch.Tensor, template: Template,
     """
     check_tensor(uv_px, "uv_px", ["N", template.num_pixels, 2], finite=False)
     shifted = uv_px.nan_to_num(-math.inf).transpose(1, 2) + 1.5        # (N, 2, P)
-    return _score_index(maps, _padded_index(shifted, maps.side), depth, template)
+    return _score_index(maps, _padded_index(shifted, maps.width, maps.height), depth, template)
 
 
 CPU_TILE = 512     # candidates per tile on CPU: the (tile, 3, P) intermediates stay in cache
@@ -613,7 +653,8 @@ def _score_poses_tile(maps: FrameMaps, template: Template, rotation: torch.Tenso
     cam = torch.mm(pose.reshape(n * 3, 4), template.local_h).view(n, 3, p)
     depth = cam[:, 2].clamp_min_(NEAR_M)                                # (N, P), in place
     uv_shifted = cam[:, :2].div_(depth[:, None])                        # (N, 2, P), in place
-    scores = _score_index(maps, _padded_index(uv_shifted, maps.side), depth, template)
+    scores = _score_index(maps, _padded_index(uv_shifted, maps.width, maps.height), depth,
+                          template)
     near = (origin_cam[:, 2] - template.radius) <= NEAR_M               # (N,)
     zero = torch.zeros_like(scores.coverage)
     return Scores(*(torch.where(near, zero, t) for t in (
