@@ -269,3 +269,17 @@ def test_splat_maps_equals_prepare_from_buffers(generator):
     assert torch.equal(placed.bins, ref.bins) and torch.equal(placed.fg, ref.fg)
     assert torch.equal(placed.depth, ref.depth)
     assert torch.equal(maps.bins, prepare_frame(bins).bins)   # the input maps are unchanged
+
+
+def test_reference_soft_path_is_differentiable(generator):
+    frame, card = _build(generator, n_pixels=128)
+    tpl = card.segment(JOINT_INDEX["r_elbow"] - 1).subset(torch.arange(6))
+    image = torch.nn.functional.avg_pool2d(frame.permute(2, 0, 1).double()[None] / 255, 5,
+                                           stride=1, padding=2)[0]
+    uv0 = card.uv_px[JOINT_INDEX["r_elbow"] - 1, :6][None] + 0.3
+    uv0 = uv0.clone().requires_grad_(True)
+
+    def f(uv):
+        return score_candidates_reference(image, uv, tpl, soft=True).bhattacharyya
+
+    assert torch.autograd.gradcheck(f, (uv0,), atol=1e-5)

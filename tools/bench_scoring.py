@@ -61,12 +61,14 @@ def make_candidates(n: int, origin_uv: torch.Tensor, generator: torch.Generator)
     return rot, origin
 
 
-def time_best(fn, repeats: int, clock=time.perf_counter) -> float:
+def time_best(fn, repeats: int, clock=time.perf_counter, sync=lambda: None) -> float:
     fn()
+    sync()
     best = float("inf")
     for _ in range(repeats):
         t0 = clock()
         fn()
+        sync()
         best = min(best, clock() - t0)
     return best
 
@@ -92,13 +94,18 @@ def main() -> None:
                     help="also time N=4096 on fixed random subsets of this many pixels")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--loop-n", type=int, default=512, help="candidates timed in the loop")
+    ap.add_argument("--device", default="cpu", help="device of the batched path (cpu, cuda)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     frame, joints, card = make_scene()
     seg = JOINT_INDEX["spine"] - 1
     tpl = card.segment(seg)
     p_total = int((tpl.weight > 0).sum())
-    maps = prepare_frame(quantize_colors(torch.from_numpy(frame)))
+    device = torch.device(args.device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    maps = prepare_frame(quantize_colors(torch.from_numpy(frame).to(device)))
+    tpl_dev = card.segment(seg)
+    tpl_dev = type(tpl_dev)(*(t.to(device) for t in vars(tpl_dev).values()))
     gen = torch.Generator().manual_seed(1)
 
     local_np = card.local[seg][card.weight[seg] > 0].double().numpy()
@@ -111,7 +118,7 @@ def main() -> None:
                                            org_l.double().numpy()), max(2, args.repeats // 3))
     loop_rate = args.loop_n / t_loop
 
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, frame {W}x{H}, "
+    print(f"torch {torch.__version__}, {args.device}, {torch.get_num_threads()} threads, frame {W}x{H}, "
           f"segment spine, P={p_total} template pixels; OpenCV loop {loop_rate:,.0f} "
           f"candidates/s (best of {max(2, args.repeats // 3)} x {args.loop_n})")
     print("  (wall: best wall-clock time; cpu: best process CPU time, the figure least "
@@ -119,19 +126,20 @@ def main() -> None:
 
     def measure(n, template):
         rot, org = make_candidates(n, joints[0], gen)
+        rot, org = rot.to(device), org.to(device)
         with torch.inference_mode():
             fn = lambda: score_poses(maps, template, rot, org, F_PX, C_PX)  # noqa: E731
-            wall = time_best(fn, args.repeats)
-            cpu = time_best(fn, args.repeats, time.process_time)
+            wall = time_best(fn, args.repeats, sync=sync)
+            cpu = time_best(fn, args.repeats, time.process_time, sync)
         print(f"N={n:5d} P_eval={template.num_pixels:4d}: {wall * 1e3:7.2f} ms wall, "
               f"{n / wall:11,.0f} candidates/s ({n / wall / loop_rate:5.1f}x the loop); "
               f"cpu {cpu * 1e3:7.2f} ms")
         return n / wall
 
     for p_eval in args.p_eval:
-        measure(4096, random_subset(tpl, p_eval, torch.Generator().manual_seed(0)))
+        measure(4096, random_subset(tpl_dev, p_eval, torch.Generator(device).manual_seed(0)))
     for n in (256, 1024, 4096):
-        last = measure(n, tpl)
+        last = measure(n, tpl_dev)
     print(f"N=4096 P={p_total}: {last:.0f} candidates/s batched, {loop_rate:.0f} loop, "
           f"ratio {last / loop_rate:.1f}")
 
