@@ -16,6 +16,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import torch  # noqa: E402
+
 from torchtrack.baseline2d import Baseline2DConfig, track_video  # noqa: E402
 from torchtrack.errors import UserError  # noqa: E402
 
@@ -30,12 +32,18 @@ def parse_args(argv):
     p.add_argument("--start", type=int, help="first frame to write (default: the annotated one)")
     p.add_argument("--end", type=int, help="frame after the last one to track")
     p.add_argument("--device", default="cpu", help="torch device (cpu)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="CPU threads for torch (1: the batches are small, and more threads "
+                        "only contend on a busy machine)")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
+        if args.threads < 1:
+            raise UserError("--threads must be at least 1")
+        torch.set_num_threads(args.threads)
         config = replace(Baseline2DConfig(), particles=args.particles)
         run = track_video(args.video, args.init, args.out, config=config, seed=args.seed,
                           start=args.start, end=args.end, device=args.device)

@@ -126,18 +126,20 @@ class Baseline2DConfig:
         min_noise_px: floor of every position noise (px).
         velocity_noise: velocity noise, as a fraction of the position noise.
         damping: velocity kept from one frame to the next.
-        stretch: allowed image length of a bone, relative to its first-frame length.
+        stretch: allowed image length of a bone, relative to its first-frame length (a
+            colour histogram cannot see a patch shrink inside its own limb, so without a floor
+            the joints creep towards their parents).
     """
     particles: int = 200
     along: int = 16
     across: int = 8
     likelihood_lambda: float = 20.0
     root_noise: float = 0.015
-    joint_noise: float = 0.12
+    joint_noise: float = 0.06
     min_noise_px: float = 1.5
     velocity_noise: float = 0.5
     damping: float = 0.8
-    stretch: tuple[float, float] = (0.2, 1.25)
+    stretch: tuple[float, float] = (0.5, 1.2)
 
 
 @dataclass
@@ -264,7 +266,6 @@ class DeformablePatchTracker:
                 new = new * (length.clamp(lo * rest, hi * rest) / length)
                 parent_uv = joints_uv[PARENTS[j]]
                 cand = parent_uv + new                                   # (N, 2)
-            velocity = new - offset
             bc = self.match(image, j, parent_uv, cand)                   # (N,)
             logw = -cfg.likelihood_lambda * (1.0 - bc)
             w = torch.softmax(logw, 0)
