@@ -283,3 +283,16 @@ def test_reference_soft_path_is_differentiable(generator):
         return score_candidates_reference(image, uv, tpl, soft=True).bhattacharyya
 
     assert torch.autograd.gradcheck(f, (uv0,), atol=1e-5)
+
+
+def test_non_finite_poses_score_zero(generator):
+    frame, card = _build(generator)
+    tpl = card.segment(JOINT_INDEX["r_knee"] - 1)
+    maps = prepare_frame(quantize_colors(frame))
+    rot = torch.eye(3, dtype=torch.float64).repeat(3, 1, 1)
+    rot[1, 0, 0] = math.nan
+    origin = torch.tensor([[0.0, 0.0, 2.0], [0.0, 0.0, 2.0], [math.inf, 0.0, 2.0]],
+                          dtype=torch.float64)
+    sc = score_poses(maps, tpl, rot, origin, F_PX, C_PX)
+    assert sc.coverage[0] == 1 and torch.all(sc.coverage[1:] == 0)
+    assert torch.all(sc.bhattacharyya[1:] == 0)

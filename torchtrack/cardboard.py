@@ -610,8 +610,8 @@ def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
     ``uint8`` gather from the per-frame bin map (outside/claimed pixels land on the sentinel
     bin, no tests), one ``scatter_add`` into ``(N, K + 1)``, and two matrix-vector products
     (Bhattacharyya with the precomputed ``sqrt(ref)``, agreement with the weights).
-    A candidate whose origin is within ``template.radius + NEAR_M`` of the camera plane is
-    scored 0 (some of its pixels could be behind the camera).
+    A candidate whose origin is within ``template.radius + NEAR_M`` of the camera plane (some
+    of its pixels could be behind the camera), or whose pose is not finite, is scored 0.
 
     On CPU the batch is cut into tiles of ``tile`` candidates (default ``CPU_TILE``) so that
     every intermediate stays in the cache: the tiles are batches themselves, and at
@@ -629,8 +629,8 @@ def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
     Returns:
         :class:`Scores`, each ``(N,)``.
     """
-    check_tensor(rotation, "rotation", ["N", 3, 3])
-    check_tensor(origin_cam, "origin_cam", [rotation.shape[0], 3])
+    check_tensor(rotation, "rotation", ["N", 3, 3], finite=False)   # shapes only: no host sync
+    check_tensor(origin_cam, "origin_cam", [rotation.shape[0], 3], finite=False)
     n = rotation.shape[0]
     if tile is None:
         tile = CPU_TILE if rotation.device.type == "cpu" else n
@@ -649,15 +649,19 @@ def _score_poses_tile(maps: FrameMaps, template: Template, rotation: torch.Tenso
     f = float(focal_px)
     shift = (float(principal_px[0]) + 1.5, float(principal_px[1]) + 1.5)
     camera = rotation.new_tensor([[f, 0.0, shift[0]], [0.0, f, shift[1]], [0.0, 0.0, 1.0]])
-    pose = camera @ torch.cat([rotation, origin_cam[:, :, None]], 2)   # (N, 3, 4)
+    pose = torch.cat([rotation, origin_cam[:, :, None]], 2)             # (N, 3, 4)
+    # Candidates too near the camera or not finite are scored 0; their pose is swapped for a
+    # harmless one first, so that no per-pixel test (and no host sync) is needed for them.
+    bad = ((origin_cam[:, 2] - template.radius) <= NEAR_M) | ~torch.isfinite(pose).all(2).all(1)
+    safe = pose.new_tensor([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
+    pose = camera @ torch.where(bad[:, None, None], safe, pose)
     cam = torch.mm(pose.reshape(n * 3, 4), template.local_h).view(n, 3, p)
     depth = cam[:, 2].clamp_min_(NEAR_M)                                # (N, P), in place
     uv_shifted = cam[:, :2].div_(depth[:, None])                        # (N, 2, P), in place
     scores = _score_index(maps, _padded_index(uv_shifted, maps.width, maps.height), depth,
                           template)
-    near = (origin_cam[:, 2] - template.radius) <= NEAR_M               # (N,)
     zero = torch.zeros_like(scores.coverage)
-    return Scores(*(torch.where(near, zero, t) for t in (
+    return Scores(*(torch.where(bad, zero, t) for t in (
         scores.bhattacharyya, scores.agreement, scores.coverage, scores.foreground)))
 
 
