@@ -42,8 +42,8 @@ SUITE = (
      "dancing: pirouettes, arabesques, arms raised; slow lighting drift",
      dict(length=250, depth_m=3.6, light_drift=0.5)),
     ("clutter", 5, "bandai/dataset-1_kick_normal_001.bvh",
-     "kicks over a photograph with people in it, lighting drift and sensor noise",
-     dict(start=100, length=200, background="photo:coco/000000040083.jpg", light_drift=0.8,
+     "kicks over a photograph of a baseball game, lighting drift and sensor noise",
+     dict(start=100, length=200, background="photo:coco/000000196141.jpg", light_drift=0.8,
           noise_sigma=4.0, keep_depth_motion=False)),
 )
 
@@ -87,15 +87,23 @@ def contact_sheet(suite: Path, names: list[str], path: Path, cols: int = 4,
         for frac in fractions[name][:max(0, 12 - len(tiles))]:
             i = min(int(frac * len(reader)), len(reader) - 1)
             img = cv2.resize(reader.read(i), thumb, interpolation=cv2.INTER_AREA)
-            for colour, width in (((0, 0, 0), 3), ((255, 255, 255), 1)):
-                cv2.putText(img, f"{name} {i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                            colour, width, cv2.LINE_AA)
+            label = f"{name.replace('_', ' ')}  frame {i}"
+            (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+            cv2.rectangle(img, (0, 0), (tw + 10, th + 10), (0, 0, 0), -1)
+            cv2.putText(img, label, (5, th + 5), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                        (255, 255, 255), 1, cv2.LINE_AA)
             tiles.append(img)
     while len(tiles) % cols:
         tiles.append(np.zeros_like(tiles[0]))
     rows = [np.concatenate(tiles[r:r + cols], 1) for r in range(0, len(tiles), cols)]
+    sheet = np.concatenate(rows, 0)
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), np.concatenate(rows, 0), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    try:  # a 256-colour palette keeps the file small (Pillow comes with matplotlib)
+        from PIL import Image
+        Image.fromarray(sheet[..., ::-1]).quantize(256, dither=Image.Dither.NONE).save(
+            path, optimize=True)
+    except ImportError:
+        cv2.imwrite(str(path), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
 def main(argv=None) -> int:
