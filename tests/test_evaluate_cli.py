@@ -117,3 +117,16 @@ def test_run_suite_bad_input_exits_2(tmp_path, capsys):
     suite = make_suite(tmp_path / "suite", names=("walk",), F=3)
     assert run_suite.main([str(suite), "--tracker", "2d", "--only", "jump"]) == 2
     assert "jump" in capsys.readouterr().err
+
+
+def test_run_suite_without_the_3d_tracker(tmp_path, capsys, monkeypatch):
+    suite = make_suite(tmp_path / "suite", names=("walk",), F=4)
+    monkeypatch.setitem(run_suite.TRACKERS, "3d", tmp_path / "track.py")
+    assert run_suite.main([str(suite), "--tracker", "3d", "--out", str(tmp_path / "r")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert run_suite.main([str(suite), "--tracker", "both", "--out", str(tmp_path / "r"),
+                           "--2d-args", "--particles 10"]) == 0
+    captured = capsys.readouterr()
+    assert "does not exist" in captured.err and "mean px 3d" in captured.out
+    row = json.loads((tmp_path / "r" / "table.json").read_text())["rows"][0]
+    assert row["3d"]["status"] == "failed" and row["2d"]["status"] == "ok"
