@@ -89,7 +89,8 @@ def test_bone_lengths_constant(seq, clip):
 def test_rest_pose_upright_arms_down(seq, clip):
     _, _, opts = seq
     j = motion_from_bvh(clip, opts).joints_cam
-    np.testing.assert_allclose(j[:opts.rest_frames], np.broadcast_to(j[0], j[:opts.rest_frames].shape))
+    rest = j[:opts.rest_frames]
+    np.testing.assert_allclose(rest, np.broadcast_to(j[0], rest.shape))
     p = j[0]
     np.testing.assert_allclose(p[:, 2], p[0, 2])  # one depth: parallel to the image plane
     for name in ("spine", "neck", "head"):
@@ -225,7 +226,8 @@ def test_backgrounds(shared):
     assert a.std() > 10  # cluttered
     assert make_background("plain", SIZE, 4, 140.0, (79.5, 59.5), 0.85, 3.0).std() < 10
     photo = next((shared / "data" / "photos" / "coco").glob("*.jpg"))
-    assert make_background(str(photo), SIZE, 0, 140.0, (79.5, 59.5), 0.85, 3.0).shape == (120, 160, 3)
+    img = make_background(str(photo), SIZE, 0, 140.0, (79.5, 59.5), 0.85, 3.0)
+    assert img.shape == (120, 160, 3)
     with pytest.raises(UserError, match="cannot read"):
         make_background("no/such.jpg", SIZE, 0, 140.0, (79.5, 59.5), 0.85, 3.0)
 

@@ -447,7 +447,8 @@ class BodyRenderer:
         self.colors = np.zeros((len(MATERIALS), 3), np.float32)
         for name, col in colors.items():
             self.colors[MATERIALS.index(name)] = col
-        self.short_sleeves = bool(self.rng.random() < 0.4) if short_sleeves is None else short_sleeves
+        self.short_sleeves = (bool(self.rng.random() < 0.4) if short_sleeves is None
+                              else short_sleeves)
         self.stripes = bool(self.rng.random() < 0.5) if stripes is None else stripes
         self.stripe_period = float(self.rng.uniform(0.04, 0.09))
         self.texture = _noise_texture(self.rng)
@@ -632,7 +633,8 @@ def procedural_background(size: tuple[int, int], rng: np.random.Generator, focal
         x = x0
         while x < x1 - 6:
             bw, bh = int(rng.uniform(4, 12)), int(rng.uniform(15, 40))
-            cv2.rectangle(img, (x, y - bh), (x + bw, y), tuple(float(c) for c in rng.uniform(0, 1, 3)), -1)
+            book = tuple(float(c) for c in rng.uniform(0, 1, 3))
+            cv2.rectangle(img, (x, y - bh), (x + bw, y), book, -1)
             x += bw + 1
     cv2.circle(img, (int(rng.uniform(0.1, 0.9) * W), int(rng.uniform(0.05, 0.3) * H)), 14,
                (0.9, 0.9, 0.9), -1)
@@ -704,7 +706,8 @@ def parse_color(text: str) -> tuple[float, float, float]:
         else:
             raise ValueError
     except ValueError:
-        raise UserError(f"cannot read the colour {text!r}: write #rrggbb or r,g,b (0-255)") from None
+        raise UserError(f"cannot read the colour {text!r}: write #rrggbb or r,g,b "
+                        f"(0-255)") from None
     if not all(0 <= c <= 255 for c in (r, g, b)):
         raise UserError(f"colour {text!r} has a component outside 0-255")
     return (b / 255.0, g / 255.0, r / 255.0)
@@ -795,6 +798,7 @@ def render_sequence(bvh_path: str | os.PathLike, outdir: str | os.PathLike,
         "height_m": motion.height_m,
         "bone_lengths_m": {s: float(l) for s, l in zip(sk.SEGMENTS, motion.bone_lengths_m)},
         "source_bvh": Path(bvh_path).name,
+        "source": str(bvh_path),
         "seed": opts.seed,
         "depth_motion": bool(z.max() - z.min() > 0.05),  # the pelvis moves in depth
         "pelvis_depth_m": [float(z.min()), float(z.max())],
