@@ -118,7 +118,8 @@ def main() -> None:
                                            org_l.double().numpy()), max(2, args.repeats // 3))
     loop_rate = args.loop_n / t_loop
 
-    print(f"torch {torch.__version__}, {args.device}, {torch.get_num_threads()} threads, frame {W}x{H}, "
+    print(f"torch {torch.__version__}, {args.device}, {torch.get_num_threads()} threads, "
+          f"frame {W}x{H}, "
           f"segment spine, P={p_total} template pixels; OpenCV loop {loop_rate:,.0f} "
           f"candidates/s (best of {max(2, args.repeats // 3)} x {args.loop_n})")
     print("  (wall: best wall-clock time; cpu: best process CPU time, the figure least "

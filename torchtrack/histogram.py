@@ -263,6 +263,6 @@ class HistogramBhattacharyya(nn.Module):
 
     def forward(self, x: torch.Tensor, weights: torch.Tensor | None,
                 ref: torch.Tensor) -> torch.Tensor:
+        fold = self.fold.to(x.dtype) if x.is_floating_point() else None
         return histogram_bhattacharyya(x, weights, ref, order=self.order, l_bins=self.l_bins,
-                                       c_bins=self.c_bins, bandwidth=self.bandwidth,
-                                       fold=self.fold.to(ref.dtype) if x.is_floating_point() else None)
+                                       c_bins=self.c_bins, bandwidth=self.bandwidth, fold=fold)

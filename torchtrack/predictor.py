@@ -114,7 +114,8 @@ def update_particles(state: PredictorState, observed_uv: torch.Tensor,
         check_tensor(scores, "scores", [observed_uv.shape[0]])
         sigma = sigma / scores.clamp(min_score, 1)
     d2 = ((pos - observed_uv[:, None]) ** 2).sum(-1)                    # (J, M)
-    logw = state.weights.clamp_min(torch.finfo(pos.dtype).tiny).log() - d2 / (2 * sigma[:, None] ** 2)
+    prior = state.weights.clamp_min(torch.finfo(pos.dtype).tiny).log()
+    logw = prior - d2 / (2 * sigma[:, None] ** 2)
     weights = torch.softmax(logw, -1)
     ess = 1.0 / (weights ** 2).sum(-1)                                  # (J,)
     m = weights.shape[1]
