@@ -273,3 +273,22 @@ def test_make_suite_one(tmp_path, shared):
     assert listing["sequences"][0]["depth_motion"] is False
     assert 150 <= listing["sequences"][0]["frames"] <= 300
     assert (tmp_path / "sheet.png").is_file()
+
+
+def test_angles_reproduce_the_joints(seq):
+    # angles.csv holds the skeleton's no-twist IK: its FK gives back the 3D joints.
+    out, meta, _ = seq
+    res = read_results(out / "gt")
+    angles = torch.as_tensor(np.radians(res.angles_deg))
+    j3 = torch.as_tensor(res.joints3d)
+    fk = sk.forward_kinematics(angles, torch.as_tensor(list(meta["bone_lengths_m"].values())),
+                               j3[:, 0]).joints
+    assert (fk - j3).abs().max() < 1e-4  # the CSV's 6 significant digits
+
+
+def test_tpose_first_frame_skipped(shared):
+    # CMU 01_01 starts with one T-pose frame: the motion starts at BVH frame 1.
+    clip = load_bvh(shared / "data" / "mocap" / "cmu" / "01_01_jumps.bvh")
+    motion = motion_from_bvh(clip, SynthOptions(size=SIZE, length=20))
+    assert motion.bvh_frames[15] == 1.0 and np.isnan(motion.bvh_frames[:15]).all()
+    assert motion_from_bvh(clip, SynthOptions(size=SIZE, length=20, start=0)).bvh_frames[15] == 0
