@@ -61,6 +61,10 @@ def color_features(colors: torch.Tensor, order: str = "bgr") -> torch.Tensor:
     Returns:
         ``(*, 3)``: ``(l, r, g)``, each in ``[0, 1]`` (differentiable).
     """
+    return torch.stack(_features(colors, order), dim=-1)
+
+
+def _features(colors: torch.Tensor, order: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     red, green, blue = _channels(colors, order)
     total = red + green + blue
     lum = total / 3
@@ -68,7 +72,7 @@ def color_features(colors: torch.Tensor, order: str = "bgr") -> torch.Tensor:
     denom = total + 3 * _EPS_CHROMA
     r = 1 / 3 + ((red + _EPS_CHROMA) / denom - 1 / 3) * damp
     g = 1 / 3 + ((green + _EPS_CHROMA) / denom - 1 / 3) * damp
-    return torch.stack([lum, r, g], dim=-1)
+    return lum, r, g
 
 
 def _tri_index(i: torch.Tensor, j: torch.Tensor, c_bins: int) -> torch.Tensor:
@@ -86,11 +90,22 @@ def color_bins(colors: torch.Tensor, order: str = "bgr", *, l_bins: int = L_BINS
     Returns:
         ``(*,)`` long in ``[0, K)``.
     """
-    feat = color_features(colors, order)
-    li = (feat[..., 0] * l_bins).long().clamp(0, l_bins - 1)
-    ri = (feat[..., 1] * c_bins).long().clamp(0, c_bins - 1)
-    gi = (feat[..., 2] * c_bins).long().clamp(0, c_bins - 1)
-    return li * (c_bins * (c_bins + 1) // 2) + _tri_index(ri, gi, c_bins)
+    lum, r, g = _features(colors.detach(), order)
+    # Grid cell (l, r, g) in float (exact: < 2^24 cells), then one table lookup to the bin.
+    li = (lum * l_bins).floor_().clamp_(0, l_bins - 1)
+    ri = (r * c_bins).floor_().clamp_(0, c_bins - 1)
+    gi = (g * c_bins).floor_().clamp_(0, c_bins - 1)
+    cell = (li.mul_(c_bins).add_(ri)).mul_(c_bins).add_(gi).long()
+    return _bin_table(l_bins, c_bins, colors.device).take(cell)
+
+
+def _bin_table(l_bins: int, c_bins: int, device: torch.device) -> torch.Tensor:
+    """``(L * C * C,)`` long: grid cell ``(l, r, g)`` -> compact bin (module docstring)."""
+    i = torch.arange(c_bins, device=device).repeat_interleave(c_bins)
+    j = torch.arange(c_bins, device=device).repeat(c_bins)
+    tri = _tri_index(i, j, c_bins)                                      # (C * C,)
+    lum = torch.arange(l_bins, device=device)[:, None] * (c_bins * (c_bins + 1) // 2)
+    return (lum + tri).reshape(-1)
 
 
 def quantize_colors(image: torch.Tensor, order: str = "bgr", *, l_bins: int = L_BINS,
@@ -106,7 +121,7 @@ def quantize_colors(image: torch.Tensor, order: str = "bgr", *, l_bins: int = L_
     """
     if image.dtype == torch.uint8:
         check_tensor(image, "image", ["H", "W", 3])
-        colors = image.float() / 255
+        colors = image.float().div_(255)
     else:
         check_tensor(image, "image", [3, "H", "W"])
         colors = image.permute(1, 2, 0)
@@ -175,10 +190,10 @@ def soft_histogram(colors: torch.Tensor, weights: torch.Tensor | None = None, *,
     """
     check_tensor(colors, "colors", ["N", "P", 3])
     n, p, _ = colors.shape
-    feat = color_features(colors, order)                           # (N, P, 3)
-    k_l = _axis_kernel(feat[..., 0], l_bins, bandwidth)            # (N, P, L)
-    k_r = _axis_kernel(feat[..., 1], c_bins, bandwidth)            # (N, P, C)
-    k_g = _axis_kernel(feat[..., 2], c_bins, bandwidth)            # (N, P, C)
+    lum, r, g = _features(colors, order)                           # (N, P) each
+    k_l = _axis_kernel(lum, l_bins, bandwidth)                     # (N, P, L)
+    k_r = _axis_kernel(r, c_bins, bandwidth)                       # (N, P, C)
+    k_g = _axis_kernel(g, c_bins, bandwidth)                       # (N, P, C)
     if fold is None:
         fold = _fold_matrix(c_bins, colors.dtype, colors.device)
     chroma = (k_r[..., :, None] * k_g[..., None, :]).reshape(n, p, c_bins * c_bins)
