@@ -553,10 +553,36 @@ class BodyRenderer:
         shading = (0.38 + 0.72 * lam) * gain
         return np.clip(self.colors[mats] * (factor * shading)[:, None], 0, 1)
 
+    def floor_shadow(self, joints_cam: np.ndarray, floor_y: float) -> np.ndarray:
+        """``(H, W)`` darkening factors in (0, 1] of soft blobs on the floor plane under the
+        ankles and the pelvis, fainter as they rise above it."""
+        v0 = int(max(0, math.floor(self.c[1]) + 1))
+        if v0 >= self.H or floor_y <= 0:
+            return np.ones((self.H, self.W), np.float32)
+        rays = self.rays[v0:]
+        z = floor_y / rays[..., 1]  # floor point on each ray below the horizon
+        x = rays[..., 0] * z
+        factor = np.ones((self.H, self.W), np.float32)
+        H = self.height_m
+        region = factor[v0:]
+        for name, radius, dark in (("pelvis", 0.22 * H, 0.3), ("r_ankle", 0.07 * H, 0.35),
+                                   ("l_ankle", 0.07 * H, 0.35)):
+            p = joints_cam[sk.JOINT_INDEX[name]]
+            rise = max(0.0, floor_y - p[1] - (0.53 if name == "pelvis" else 0.039) * H)
+            d = dark * math.exp(-rise / (0.15 * H))
+            if d < 0.01:
+                continue
+            region *= 1 - d * np.exp(-((x - p[0]) ** 2 + (z - p[2]) ** 2) / radius ** 2)
+        return factor
+
     def render(self, joints_cam: np.ndarray, background: np.ndarray, light_dir=None,
                gain: float = 1.0, noise_sigma: float = 0.0,
-               rng: np.random.Generator | None = None) -> Render:
-        """Render one pose ``(16, 3)`` over ``background`` ``(H, W, 3)`` uint8."""
+               rng: np.random.Generator | None = None, floor_y: float | None = None
+               ) -> Render:
+        """Render one pose ``(16, 3)`` over ``background`` ``(H, W, 3)`` uint8.
+
+        ``floor_y`` (camera y of a floor the background shows) adds soft contact shadows
+        under the feet and the body."""
         if light_dir is None:
             light_dir = _normalize(np.array([0.45, 0.75, 0.5]))
         prims = body_primitives(joints_cam, self.height_m, self.short_sleeves)
@@ -565,6 +591,8 @@ class BodyRenderer:
         if getattr(self, "_bg_source", None) is not background:  # convert once per sequence
             self._bg_source, self._bg = background, background.astype(np.float32) / 255.0
         img = self._bg * (0.5 + 0.5 * gain) if gain != 1.0 else self._bg.copy()
+        if floor_y is not None:
+            img *= self.floor_shadow(joints_cam, floor_y)[..., None]
         img[mask] = self.shade(material, normal, texuv, np.asarray(light_dir, np.float32), gain)
         img = cv2.GaussianBlur(img, (3, 3), 0.6)  # lens blur, softens the silhouette
         img *= 255.0
@@ -756,6 +784,7 @@ def render_sequence(bvh_path: str | os.PathLike, outdir: str | os.PathLike,
     bg = make_background(opts.background, opts.size, opts.seed, motion.focal_px,
                          motion.principal_px, motion.ground_y, depth0)
     noise_rng = np.random.default_rng([opts.seed, 99])
+    floor = motion.ground_y if opts.background == "procedural" else None  # shadows need a floor
     ang = angles_deg(motion.joints_cam)
 
     init = {
@@ -780,7 +809,7 @@ def render_sequence(bvh_path: str | os.PathLike, outdir: str | os.PathLike,
             light = _normalize(np.array([math.sin(az), 0.8, 0.6 * math.cos(az)]))
             gain = 1.0 + 0.25 * drift * math.sin(1.7 * phase + 0.5)
             frame = renderer.render(motion.joints_cam[i], bg, light, gain, opts.noise_sigma,
-                                    noise_rng)
+                                    noise_rng, floor_y=floor)
             video.write(frame.image)
             gt.write(i, uv[i], motion.joints_cam[i], ang[i],
                      np.ones(sk.J))
