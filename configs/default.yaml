@@ -1,0 +1,21 @@
+# torchtrack's default tracker settings (the same as torchtrack.config.TrackerConfig).
+# Copy this file, change what you need, and pass it with --config FILE.
+
+candidates: 512              # 2D candidate positions per joint and frame
+root_candidates: 256         # candidates for the pelvis (translation and scale)
+beam: 6                      # parent hypotheses kept per limb chain (elbow->wrist, knee->ankle)
+template_pixels: 384         # cardboard pixels stored per segment
+eval_pixels: 160             # of them, scored per candidate (a fixed random subset)
+fov_deg: 60.0                # horizontal field of view assumed without focal_px / calibration
+root_scale_search: 0.04      # relative range of the root's scale searched per frame (0: fixed, as the paper)
+w_hist: 1.0                  # weight of the colour-histogram Bhattacharyya coefficient
+w_layout: 1.0                # weight of the per-pixel colour agreement with the deformed template
+w_foreground: 0.5            # weight of the share of foreground pixels under the template
+w_motion: 0.3                # motion prior: distance from the prediction, in search radii
+w_length: 0.6                # prior on changes of a limb's 2D foreshortening between frames
+w_depth: 0.2                 # continuity of each bone's depth between frames
+torso_stiffness: 4.0         # how strongly neck / shoulders / hips keep their torso pose
+foreground: true             # use a static-camera background model to weight pixels
+smooth: 0                    # centred moving-average window applied to the output (0: off)
+seed: 0
+device: cpu

@@ -1,0 +1,107 @@
+"""The tracker's configuration: every setting, its default, and loading from YAML.
+
+The defaults live here (a frozen dataclass), so that the package works when installed
+without the repository; ``configs/default.yaml`` restates them for users to copy and edit
+(a test keeps the two equal). A YAML file overrides any subset; an unknown key is an error,
+since it is most likely a typo.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import yaml
+
+from .errors import UserError
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of :class:`torchtrack.tracker.Tracker`.
+
+    Counts are per joint and frame; a 2D candidate is scored at both depth roots of eq. 3,
+    so ``candidates`` 2D positions make ``2 * candidates`` scored poses.
+    """
+    candidates: int = 512           # 2D candidate positions per joint and frame
+    root_candidates: int = 256      # candidates for the pelvis (translation and scale)
+    beam: int = 6                   # parent hypotheses kept per limb chain (elbow->wrist, knee->ankle)
+    template_pixels: int = 384      # cardboard pixels stored per segment
+    eval_pixels: int = 160          # of them, scored per candidate (a fixed random subset)
+    fov_deg: float = 60.0           # horizontal field of view assumed without focal_px / calibration
+    root_scale_search: float = 0.04  # relative range of the root's scale searched per frame (0: fixed, as the paper)
+    w_hist: float = 1.0             # weight of the colour-histogram Bhattacharyya coefficient
+    w_layout: float = 1.0           # weight of the per-pixel colour agreement with the deformed template
+    w_foreground: float = 0.5       # weight of the share of foreground pixels under the template
+    w_motion: float = 0.3           # motion prior: distance from the prediction, in search radii
+    w_length: float = 0.6           # prior on changes of a limb's 2D foreshortening between frames
+    w_depth: float = 0.2            # continuity of each bone's depth between frames
+    torso_stiffness: float = 4.0    # how strongly neck / shoulders / hips keep their torso pose
+    foreground: bool = True         # use a static-camera background model to weight pixels
+    smooth: int = 0                 # centred moving-average window applied to the output (0: off)
+    seed: int = 0
+    device: str = "cpu"
+
+    def replace(self, **changes) -> "TrackerConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def config_from_dict(data: dict, base: TrackerConfig | None = None, source: str = "config") -> TrackerConfig:
+    """Override ``base`` (default: the defaults) with the keys of ``data``, checking names and types."""
+    base = base or TrackerConfig()
+    if data is None:
+        return base
+    if not isinstance(data, dict):
+        raise UserError(f"{source} must be a mapping of setting: value")
+    known = {f.name: f for f in fields(TrackerConfig)}
+    changes = {}
+    for key, value in data.items():
+        if key not in known:
+            close = difflib.get_close_matches(str(key), known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise UserError(f"{source}: unknown setting {key!r}{hint}")
+        want = type(getattr(base, key))
+        if want is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, want) or (want is int and isinstance(value, bool)):
+            raise UserError(f"{source}: {key} must be {want.__name__}, got {value!r}")
+        changes[key] = value
+    cfg = dataclasses.replace(base, **changes)
+    _check(cfg, source)
+    return cfg
+
+
+def _check(cfg: TrackerConfig, source: str) -> None:
+    for name in ("candidates", "root_candidates", "beam", "template_pixels", "eval_pixels"):
+        if getattr(cfg, name) < 1:
+            raise UserError(f"{source}: {name} must be at least 1")
+    if cfg.eval_pixels > cfg.template_pixels:
+        raise UserError(f"{source}: eval_pixels ({cfg.eval_pixels}) cannot exceed template_pixels "
+                        f"({cfg.template_pixels})")
+    if not 1.0 < cfg.fov_deg < 170.0:
+        raise UserError(f"{source}: fov_deg must be between 1 and 170 degrees")
+    if cfg.smooth < 0:
+        raise UserError(f"{source}: smooth must be 0 (off) or a window length")
+
+
+def load_config(path: str | os.PathLike | None = None, **overrides) -> TrackerConfig:
+    """Defaults, then the YAML file at ``path`` (if any), then ``overrides`` that are not None."""
+    cfg = TrackerConfig()
+    if path is not None:
+        path = Path(path)
+        if not path.exists():
+            raise UserError(f"config file not found: {path}")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as e:
+            mark = getattr(e, "problem_mark", None)
+            where = f" at line {mark.line + 1}" if mark is not None else ""
+            raise UserError(f"{path} is not valid YAML{where}") from None
+        cfg = config_from_dict(data or {}, cfg, source=str(path))
+    return config_from_dict({k: v for k, v in overrides.items() if v is not None}, cfg,
+                            source="options")

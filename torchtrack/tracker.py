@@ -1,0 +1,592 @@
+"""The Tracker: the five parts composed into per-frame 3D pose recovery (paper section 4).
+
+Per frame, parents before children:
+
+1. The frame is quantised to colour bins once; a static-camera background model gives each
+   pixel a foreground probability (used to weight pixels, never as a score on its own).
+2. The root (pelvis) is found by local search over image translation and scale, scored by its
+   own rectangle together with the torso's rectangle carried rigidly at its last pose.
+3. Every other joint draws candidates around its predicted position, in polar form about its
+   already placed parent (direction and foreshortening of the bone); each 2D candidate gets
+   both depth roots of eq. 3, IK gives its Euler angles, FK its deformed template, and all of
+   them are scored as one batch. Limb chains (elbow -> wrist, knee -> ankle) keep a beam of
+   parent hypotheses and choose the pair that scores best together.
+4. The chosen segment's template is splatted into a depth map of placed segments: later
+   segments may not claim those pixels unless they lie clearly in front of them (this is both
+   self-occlusion and "a pixel explained once is not explained again").
+
+Beyond the paper (each switchable in :class:`~torchtrack.config.TrackerConfig`): a per-pixel
+colour-layout term next to the histogram, foreground weighting, motion / foreshortening /
+depth-continuity / torso-stiffness priors, a beam over limb chains, the root's scale searched
+per frame, both depth roots kept.
+
+Conventions: see :mod:`torchtrack.skeleton` (axes, Euler order) and :mod:`torchtrack.camera`.
+Everything per frame lives in :class:`TrackState`; what is fixed for a video lives in
+:class:`TrackModel`. The module itself holds only its parts and its settings.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+from torch import nn
+
+from .annotation import Annotation
+from .camera import calibrate_k, focal_from_fov, solve_child_depth
+from .cardboard import (ROOT, CardboardRenderer, FrameMaps, build_cardboard, deform_template,
+                        prepare_frame, score_poses)
+from .config import TrackerConfig
+from .errors import UserError
+from .histogram import HistogramBhattacharyya, num_bins
+from .skeleton import (JOINT_INDEX, JOINTS, PARENTS, REST_AXIS, REST_SIGN, S, SkeletonFK,
+                       bone_lengths_from_annotation, segment_ik)
+
+J = len(JOINTS)
+_IDX = JOINT_INDEX
+
+# Placement order: large, reliable parts first; limbs as parent -> child chains.
+TORSO_ORDER = ("spine", "neck", "head", "r_shoulder", "l_shoulder", "r_hip", "l_hip")
+CHAINS = (("r_elbow", "r_wrist"), ("l_elbow", "l_wrist"), ("r_knee", "r_ankle"),
+          ("l_knee", "l_ankle"))
+# Angular search spread (radians) of each segment's bone direction between frames.
+_SIGMA_THETA = {"spine": 0.06, "neck": 0.05, "head": 0.08, "r_shoulder": 0.05,
+                "l_shoulder": 0.05, "r_hip": 0.05, "l_hip": 0.05}
+_SIGMA_THETA_LIMB = 0.22
+# Torso parts whose Euler angles are held near their last value (stiffness prior).
+_STIFF = {"neck", "r_shoulder", "l_shoulder", "r_hip", "l_hip"}
+_OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only this much nearer
+_SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
+
+
+@dataclass(frozen=True)
+class TrackModel:
+    """What is fixed for one video once the first frame is annotated.
+
+    Fields:
+        bone_lengths: ``(S,)`` metres.
+        root_scale: the pelvis's scale in the annotated frame, metres per pixel (``s = z / f``).
+        focal_px: ``f``; principal_px: ``(cx, cy)`` (Python floats).
+        renderer: the :class:`CardboardRenderer` holding the first frame's rectangles.
+        subsets: ``(S + 1, P_eval)`` long, the fixed template pixels scored per candidate.
+        splat_radius: ``(S + 1,)`` ints, disk radius that closes the gaps between stored pixels.
+        image_size: ``(W, H)``.
+        init_uv: ``(J, 2)`` annotated joints; init_angles: ``(S, 3)`` their Euler angles.
+    """
+    bone_lengths: torch.Tensor
+    root_scale: float
+    focal_px: float
+    principal_px: tuple[float, float]
+    renderer: CardboardRenderer
+    subsets: torch.Tensor
+    splat_radius: tuple[int, ...]
+    image_size: tuple[int, int]
+    init_uv: torch.Tensor
+    init_angles: torch.Tensor
+
+
+@dataclass(frozen=True)
+class TrackState:
+    """What the tracker carries from one frame to the next.
+
+    Fields:
+        frame: the frame this state describes.
+        uv: ``(J, 2)`` joints, pixels.
+        cam: ``(J, 3)`` joints, camera metres.
+        rot: ``(J, 3, 3)`` each segment frame's global rotation (index 0: the root's).
+        angles: ``(S, 3)`` Euler angles ``(z, y, x)``, radians, relative to the parent.
+        vel: ``(J, 2)`` image velocity, pixels per frame.
+        scores: ``(J,)`` match scores in ``[0, 1]``.
+        weak: ``(J,)`` consecutive frames each joint matched poorly (widens its search).
+        background: ``(H, W, 3)`` float background estimate, or None.
+        bg_known: ``(H, W)`` bool, where the background has been seen.
+        generator: the random source of the candidate sampling.
+    """
+    frame: int
+    uv: torch.Tensor
+    cam: torch.Tensor
+    rot: torch.Tensor
+    angles: torch.Tensor
+    vel: torch.Tensor
+    scores: torch.Tensor
+    weak: torch.Tensor
+    background: torch.Tensor | None
+    bg_known: torch.Tensor | None
+    generator: torch.Generator
+
+
+@dataclass(frozen=True)
+class _Placed:
+    """The candidates of one segment, scored (``M`` candidates)."""
+    uv: torch.Tensor        # (M, 2)
+    cam: torch.Tensor       # (M, 3)
+    rot: torch.Tensor       # (M, 3, 3) global
+    angles: torch.Tensor    # (M, 3)
+    total: torch.Tensor     # (M,) score used for ranking
+    match: torch.Tensor     # (M,) appearance match in [0, 1]
+
+
+def focal_from_annotation(ann: Annotation, image_size: tuple[int, int], config: TrackerConfig,
+                          focal_px: float | None = None) -> tuple[float, str]:
+    """The focal length in pixels and how it was found.
+
+    In order: ``focal_px`` (the command line), INIT.json's ``focal_px``, its ``calibration``
+    frame (eq. 2 with the annotated bone lengths), or a default field of view.
+    """
+    if focal_px is not None:
+        if not (math.isfinite(focal_px) and focal_px > 0):
+            raise UserError(f"--focal-px must be a positive number of pixels, got {focal_px}")
+        return float(focal_px), "given on the command line (--focal-px)"
+    if ann.focal_px is not None:
+        return float(ann.focal_px), "given in INIT.json (focal_px)"
+    if ann.calibration is not None:
+        lengths, _ = bone_lengths_from_annotation(ann.joints_uv, ann.height_m)
+        c = np.asarray(ann.principal_px, dtype=np.float64)
+        a, b, cc, d = (torch.as_tensor(p - c) for p in np.asarray(ann.calibration["joints"]))
+        seg = {n: lengths[_IDX[n] - 1] for n in ("r_shoulder", "r_elbow", "r_wrist")}
+        k = calibrate_k(a, b, cc, d, seg["r_shoulder"], seg["r_elbow"], seg["r_wrist"])
+        return 1.0 / float(k), f"calibrated on frame {ann.calibration['frame']} (eq. 2)"
+    width = image_size[0]
+    return focal_from_fov(config.fov_deg, width), (
+        f"assumed {config.fov_deg:g} degree horizontal field of view (give focal_px or a "
+        f"calibration frame in INIT.json for metric depth)")
+
+
+def _polar(parent_uv: torch.Tensor, theta: torch.Tensor, length_px: torch.Tensor) -> torch.Tensor:
+    """Points at ``length_px`` from ``parent_uv`` in direction ``theta``: ``(*, 2)``."""
+    return parent_uv + torch.stack([torch.cos(theta), torch.sin(theta)], -1) * length_px[..., None]
+
+
+def _bounded(x2: torch.Tensor) -> torch.Tensor:
+    """A prior's penalty from a squared normalised distance: 0 at 0, tending to 1, so that a
+    prior steers between good matches but never forbids a far one (self-recovery)."""
+    return 1.0 - torch.exp(-0.5 * x2)
+
+
+class Tracker(nn.Module):
+    """Markerless 3D tracking of one person in a video (Zou et al. 2008, extended).
+
+    Compose by injection: the parts are given, :func:`build_tracker` makes the default ones.
+    The per-video appearance model is built by :meth:`initialise` (it depends on the first
+    frame), and :meth:`step` advances a :class:`TrackState` by one frame.
+
+    Args:
+        config: the settings.
+        skeleton: :class:`SkeletonFK` (FK/IK of the Euler chain).
+        histogram: :class:`HistogramBhattacharyya` (colour bins of each frame).
+    """
+
+    def __init__(self, config: TrackerConfig, skeleton: SkeletonFK | None = None,
+                 histogram: HistogramBhattacharyya | None = None):
+        super().__init__()
+        self.config = config
+        self.skeleton = skeleton if skeleton is not None else SkeletonFK()
+        self.histogram = histogram if histogram is not None else HistogramBhattacharyya()
+        self.register_buffer("rest_axis", torch.tensor(REST_AXIS), persistent=False)
+        self.register_buffer("rest_sign", torch.tensor(REST_SIGN), persistent=False)
+
+    # ----------------------------------------------------------------------------------------
+    # Initialisation
+    # ----------------------------------------------------------------------------------------
+
+    def initialise(self, frame_bgr: np.ndarray, ann: Annotation, focal_px: float, *,
+                   device: torch.device | str = "cpu") -> tuple[TrackModel, TrackState]:
+        """Build the video's model from its annotated frame, and the first state.
+
+        Args:
+            frame_bgr: ``(H, W, 3)`` uint8, the annotated frame.
+            ann: the parsed INIT.json.
+            focal_px: the focal length (:func:`focal_from_annotation`).
+            device: where tracking runs.
+        """
+        device = torch.device(device)
+        cfg = self.config
+        dtype = torch.float32
+        height, width = frame_bgr.shape[:2]
+        uv0 = torch.as_tensor(np.asarray(ann.joints_uv), dtype=dtype, device=device)
+        lengths, scale = bone_lengths_from_annotation(uv0.double(), float(ann.height_m))
+        lengths, scale = lengths.to(dtype), float(scale)
+        widths = torch.as_tensor(np.asarray(ann.widths_px), dtype=dtype, device=device)
+        frame_t = torch.from_numpy(np.ascontiguousarray(frame_bgr)).to(device)
+        gen = torch.Generator(device=device).manual_seed(cfg.seed)
+        cpu_gen = torch.Generator().manual_seed(cfg.seed)
+        cardboard = build_cardboard(frame_t, uv0, widths, scale, n_pixels=cfg.template_pixels,
+                                    generator=cpu_gen)
+        principal = (float(ann.principal_px[0]), float(ann.principal_px[1]))
+        renderer = CardboardRenderer(cardboard, focal_px, principal).to(device)
+        subsets, radius = [], []
+        for r in range(S + 1):
+            tpl = cardboard.segment(r)
+            live = int((tpl.weight > 0).sum())
+            p_eval = min(cfg.eval_pixels, live)
+            idx = torch.multinomial((tpl.weight > 0).float().cpu(), p_eval, replacement=False,
+                                    generator=cpu_gen).sort().values
+            if p_eval < cfg.eval_pixels:       # pad by repeating: a dense (S+1, P_eval) tensor
+                idx = idx[torch.arange(cfg.eval_pixels) % p_eval]
+            subsets.append(idx)
+            area = self._rect_area(ann, r, widths)
+            radius.append(max(1, min(4, int(math.ceil(0.6 * math.sqrt(area / max(live, 1)))))))
+        subsets = torch.stack(subsets).to(device)
+
+        # All joints at the root's depth in the annotated frame (ALGORITHM.md section 3).
+        z0 = scale * focal_px
+        c = torch.tensor(principal, dtype=dtype, device=device)
+        cam0 = torch.cat([(uv0 - c) * scale, uv0.new_full((J, 1), z0)], 1)
+        angles0 = self.skeleton.inverse(cam0[None])[0]
+        fk = self.skeleton(angles0[None], lengths, cam0[None, 0])
+        model = TrackModel(lengths, scale, float(focal_px), principal, renderer, subsets,
+                           tuple(radius), (width, height), uv0, angles0)
+        background, known = None, None
+        if cfg.foreground:
+            background = frame_t.float()
+            body = self._body_mask_from_rects(cardboard, height, width)
+            known = ~body
+        state = TrackState(frame=int(ann.frame), uv=uv0, cam=fk.joints[0], rot=fk.rotations[0],
+                           angles=angles0, vel=torch.zeros_like(uv0),
+                           scores=torch.ones(J, dtype=dtype, device=device),
+                           weak=torch.zeros(J, dtype=torch.long, device=device),
+                           background=background, bg_known=known, generator=gen)
+        return model, state
+
+    @staticmethod
+    def _rect_area(ann: Annotation, r: int, widths: torch.Tensor) -> float:
+        uv = np.asarray(ann.joints_uv)
+        if r == ROOT:
+            hips = np.linalg.norm(uv[_IDX["l_hip"]] - uv[_IDX["r_hip"]])
+            return 0.5 * float(np.linalg.norm(uv[_IDX["spine"]] - uv[0])) * max(hips, 1.0)
+        j = r + 1
+        return float(np.linalg.norm(uv[j] - uv[PARENTS[j]])) * float(widths[r])
+
+    @staticmethod
+    def _body_mask_from_rects(cardboard, height: int, width: int) -> torch.Tensor:
+        """``(H, W)`` bool, the first frame's rectangles dilated (where the body may be)."""
+        uv = cardboard.uv_px[cardboard.weight > 0]
+        return _dilate(_mask_from_points(uv, height, width), 9)
+
+    def restore(self, model: TrackModel, state: TrackState, rows: dict) -> TrackState:
+        """The state after the last frame of an earlier run's results (for ``--resume``).
+
+        Args:
+            rows: arrays of the earlier rows: ``joints2d (F, J, 2)``, ``joints3d (F, J, 3)``,
+                ``angles (F, S, 3)`` degrees, ``scores (F, J)``, with ``F >= 1``.
+        """
+        like = dict(dtype=state.uv.dtype, device=state.uv.device)
+        j2 = torch.as_tensor(rows["joints2d"][-1], **like)
+        j3 = torch.as_tensor(rows["joints3d"][-1], **like)
+        ang = torch.deg2rad(torch.as_tensor(rows["angles"][-1], **like))
+        good = torch.isfinite(j2).all() and torch.isfinite(j3).all() and torch.isfinite(ang).all()
+        if not bool(good):
+            raise UserError("cannot resume: the last written frame has lost joints; "
+                            "run again without --resume")
+        fk = self.skeleton(ang[None], model.bone_lengths, j3[None, 0])
+        vel = torch.zeros_like(j2)
+        if len(rows["joints2d"]) >= 2:
+            prev = torch.as_tensor(rows["joints2d"][-2], **like)
+            vel = torch.nan_to_num(j2 - prev)
+        frames = len(rows["joints2d"])
+        return replace(state, frame=state.frame + frames - 1, uv=j2, cam=fk.joints[0],
+                       rot=fk.rotations[0], angles=ang, vel=vel,
+                       scores=torch.as_tensor(np.nan_to_num(rows["scores"][-1]), **like))
+
+    # ----------------------------------------------------------------------------------------
+    # Tracking one frame
+    # ----------------------------------------------------------------------------------------
+
+    def step(self, model: TrackModel, state: TrackState, frame_bgr: np.ndarray) -> TrackState:
+        """Track one frame: ``(H, W, 3)`` uint8 BGR -> the new :class:`TrackState`."""
+        width, height = model.image_size
+        if frame_bgr.shape[:2] != (height, width):
+            raise UserError(f"frame {state.frame + 1} is {frame_bgr.shape[1]}x"
+                            f"{frame_bgr.shape[0]}, the video started at {width}x{height}")
+        device = state.uv.device
+        img = torch.from_numpy(np.ascontiguousarray(frame_bgr)).to(device)
+        bins = self.histogram.quantize(img)
+        fg = self._foreground(state, img)
+        inf_depth = torch.full((height, width), math.inf, device=device)
+        maps = prepare_frame(bins, fg=fg, depth_buffer=inf_depth, margin_m=-_OCCLUSION_M)
+
+        uv = state.uv.clone()
+        cam = state.cam.clone()
+        rot = state.rot.clone()
+        angles = state.angles.clone()
+        scores = state.scores.clone()
+
+        self._track_root(model, state, maps, uv, cam, rot, scores)
+        for name in TORSO_ORDER:
+            j = _IDX[name]
+            placed = self._candidates(model, state, maps, j, uv[PARENTS[j]][None],
+                                      cam[PARENTS[j]][None], rot[PARENTS[j]][None],
+                                      self.config.candidates)
+            best = int(torch.argmax(placed.total))
+            self._commit(model, maps, j, placed, best, uv, cam, rot, angles, scores)
+        for upper, lower in CHAINS:
+            self._track_chain(model, state, maps, _IDX[upper], _IDX[lower], uv, cam, rot,
+                              angles, scores)
+
+        vel = uv - state.uv
+        weak = torch.where(scores < 0.45, state.weak + 1, torch.zeros_like(state.weak))
+        new = replace(state, frame=state.frame + 1, uv=uv, cam=cam, rot=rot, angles=angles,
+                      vel=vel, scores=scores, weak=weak)
+        if state.background is not None:
+            new = self._update_background(new, maps, img)
+        return new
+
+    def _track_root(self, model, state, maps, uv, cam, rot, scores) -> None:
+        """The pelvis: translation and scale search, scored with the torso held rigid."""
+        cfg = self.config
+        n = cfg.root_candidates
+        dev, dt = state.uv.device, state.uv.dtype
+        g = state.generator
+        f = model.focal_px
+        c = torch.tensor(model.principal_px, dtype=dt, device=dev)
+        s_prev = state.cam[0, 2] / f
+        spine_px = torch.linalg.vector_norm(state.uv[_IDX["spine"]] - state.uv[0])
+        speed = torch.linalg.vector_norm(state.vel[0])
+        sigma = 0.08 * spine_px + 0.7 * speed + 1.0 + 2.0 * state.weak[0].clamp(max=5)
+        pred = state.uv[0] + 0.8 * state.vel[0]
+        noise = torch.randn(n, 2, generator=g, device=dev, dtype=dt)
+        centre = torch.where(torch.arange(n, device=dev)[:, None] < n // 4, state.uv[0], pred)
+        cand = centre + noise * sigma
+        cand[0] = pred
+        scale = s_prev * (1 + cfg.root_scale_search * (2 * torch.rand(n, generator=g, device=dev,
+                                                                       dtype=dt) - 1))
+        scale[0] = s_prev
+        root_cam = torch.cat([(cand - c) * scale[:, None], (scale * f)[:, None]], 1)  # (n, 3)
+        eye = torch.eye(3, dtype=dt, device=dev).expand(n, 3, 3)
+        sc_root = self._score(model, maps, ROOT, eye, root_cam)
+        spine = _IDX["spine"] - 1
+        sc_torso = self._score(model, maps, spine, state.rot[_IDX["spine"]].expand(n, 3, 3),
+                               root_cam)
+        match = 0.5 * (sc_root + sc_torso)
+        d2 = ((cand - pred) ** 2).sum(-1) / (sigma * 1.5) ** 2
+        ds2 = ((scale - s_prev) / (s_prev * max(cfg.root_scale_search, 1e-3) * 0.5)) ** 2
+        total = match - cfg.w_motion * _bounded(d2) - 0.5 * cfg.w_depth * _bounded(ds2)
+        best = int(torch.argmax(total))
+        uv[0] = cand[best]
+        cam[0] = root_cam[best]
+        scores[0] = match[best]
+
+    def _score(self, model: TrackModel, maps: FrameMaps, rect: int, rotation: torch.Tensor,
+               origin: torch.Tensor, subset: bool = True) -> torch.Tensor:
+        """The appearance match in ``[0, 1]`` of ``M`` poses of one rectangle: ``(M,)``."""
+        cfg = self.config
+        tpl = model.renderer.template(rect, model.subsets[rect] if subset else None)
+        sc = score_poses(maps, tpl, rotation, origin, model.focal_px, model.principal_px)
+        wsum = cfg.w_hist + cfg.w_layout + cfg.w_foreground
+        app = (cfg.w_hist * sc.bhattacharyya + cfg.w_layout * sc.agreement
+               + cfg.w_foreground * sc.foreground) / wsum
+        return app * (0.4 + 0.6 * sc.coverage)
+
+    def _candidates(self, model: TrackModel, state: TrackState, maps: FrameMaps, j: int,
+                    parent_uv: torch.Tensor, parent_cam: torch.Tensor, parent_rot: torch.Tensor,
+                    n: int, parent_index: torch.Tensor | None = None) -> _Placed:
+        """Draw, lift (both depth roots), pose (IK) and score candidates of joint ``j``.
+
+        Args:
+            parent_uv, parent_cam, parent_rot: ``(B, 2)``, ``(B, 3)``, ``(B, 3, 3)``: ``B``
+                hypotheses of the parent joint (1 outside a beam).
+            n: 2D candidates per parent hypothesis.
+
+        Returns:
+            :class:`_Placed` with ``M = B * 2n`` candidates ordered ``(B, root, n)``.
+        """
+        cfg = self.config
+        g = state.generator
+        dev, dt = state.uv.device, state.uv.dtype
+        name = JOINTS[j]
+        seg = j - 1
+        i = PARENTS[j]
+        b = parent_uv.shape[0]
+        f = model.focal_px
+        k = 1.0 / f
+        c = torch.tensor(model.principal_px, dtype=dt, device=dev)
+        length = model.bone_lengths[seg]
+
+        s_par = parent_cam[:, 2] / f                                          # (B,)
+        max_px = length / s_par                                               # (B,)
+        d_prev = state.uv[j] - state.uv[i]
+        d_pred = d_prev + 0.6 * (state.vel[j] - state.vel[i])
+        theta0 = torch.atan2(d_pred[1], d_pred[0])
+        theta_prev = torch.atan2(d_prev[1], d_prev[0])
+        s_prev = state.cam[i, 2] / f
+        r_prev = (torch.linalg.vector_norm(d_prev) * s_prev / length).clamp(0.02, 1.0)
+        r_pred = (torch.linalg.vector_norm(d_pred) * s_prev / length).clamp(0.02, 1.0)
+        omega = torch.atan2(torch.sin(theta0 - theta_prev), torch.cos(theta0 - theta_prev)).abs()
+        weak = state.weak[j].clamp(max=6).to(dt)
+        sig_t = _SIGMA_THETA.get(name, _SIGMA_THETA_LIMB) * (1 + 0.5 * weak) + 0.7 * omega
+        sig_r = (0.04 if name in _SIGMA_THETA else 0.12) * (1 + 0.5 * weak)
+
+        # Mixture: around the prediction, around the last pose, and a wide share (recovery).
+        n_wide = max(1, n // (16 if name in _SIGMA_THETA else 6))
+        n_last = n // 5
+        n_pred = n - n_wide - n_last
+        shape = (b, n)
+        z1 = torch.randn(shape, generator=g, device=dev, dtype=dt)
+        z2 = torch.randn(shape, generator=g, device=dev, dtype=dt)
+        pos = torch.arange(n, device=dev)
+        is_last = (pos >= n_pred) & (pos < n_pred + n_last)
+        is_wide = pos >= n_pred + n_last
+        t_centre = torch.where(is_last, theta_prev, theta0)
+        r_centre = torch.where(is_last, r_prev, r_pred)
+        theta = t_centre + sig_t * z1
+        ratio = r_centre + sig_r * z2
+        wide_t = theta0 + (torch.rand(shape, generator=g, device=dev, dtype=dt) * 2 - 1) * (
+            math.pi if name not in _SIGMA_THETA else 0.6)
+        wide_r = 0.25 + 0.75 * torch.rand(shape, generator=g, device=dev, dtype=dt)
+        theta = torch.where(is_wide, wide_t, theta)
+        ratio = torch.where(is_wide, wide_r, ratio).clamp(0.05, 1.0)
+        theta[:, 0], ratio[:, 0] = theta0, r_pred                            # the prediction itself
+        cand_uv = _polar(parent_uv[:, None, :], theta, ratio * max_px[:, None])   # (B, n, 2)
+
+        # Both roots of eq. 3 -> (B, 2, n).
+        dz, feasible = solve_child_depth(parent_uv[:, None, :] - c, s_par[:, None], cand_uv - c,
+                                   length, k)
+        dz = dz.permute(0, 2, 1)                                              # (B, 2, n)
+        uv_c = (cand_uv - c)[:, None].expand(b, 2, n, 2)
+        z = parent_cam[:, 2, None, None] + dz
+        cam_j = torch.cat([uv_c * (z / f)[..., None], z[..., None]], -1)     # (B, 2, n, 3)
+        bone = cam_j - parent_cam[:, None, None, :]
+        bone_par = torch.einsum("bji,brnj->brni", parent_rot, bone)           # R^T bone
+        ang, r_local = segment_ik(bone_par, REST_AXIS[seg], REST_SIGN[seg])
+        r_glob = parent_rot[:, None, None] @ r_local                          # (B, 2, n, 3, 3)
+
+        m = b * 2 * n
+        origin = parent_cam[:, None, None, :].expand(b, 2, n, 3).reshape(m, 3)
+        match = self._score(model, maps, seg, r_glob.reshape(m, 3, 3), origin)
+
+        # Priors.
+        uv_flat = cand_uv[:, None].expand(b, 2, n, 2).reshape(m, 2)
+        pred_abs = (parent_uv + d_pred)[:, None, None, :].expand(b, 2, n, 2).reshape(m, 2)
+        sig_px = (0.2 * max_px.mean() + 1.2 * torch.linalg.vector_norm(state.vel[j] - state.vel[i])
+                  + 2.0) * (1 + 0.5 * weak)
+        d2 = ((uv_flat - pred_abs) ** 2).sum(-1) / sig_px ** 2
+        ratio_f = ratio[:, None].expand(b, 2, n).reshape(m)
+        l2 = ((ratio_f - r_pred) / (0.08 + (r_pred - r_prev).abs())) ** 2
+        dz_prev = state.cam[j, 2] - state.cam[i, 2]
+        z2d = ((dz.reshape(m) - dz_prev) / (0.35 * length)) ** 2
+        total = (match - cfg.w_motion * _bounded(d2) - cfg.w_length * _bounded(l2)
+                 - cfg.w_depth * _bounded(z2d))
+        total = total - 0.3 * (~feasible)[:, None, :].expand(b, 2, n).reshape(m).to(dt)
+        if name in _STIFF:
+            da = ((ang.reshape(m, 3) - state.angles[seg]) / 0.12) ** 2
+            total = total - 0.1 * cfg.torso_stiffness * _bounded(da.sum(-1))
+        return _Placed(uv_flat, cam_j.reshape(m, 3), r_glob.reshape(m, 3, 3), ang.reshape(m, 3),
+                       total, match)
+
+    def _track_chain(self, model, state, maps, j1: int, j2: int, uv, cam, rot, angles,
+                     scores) -> None:
+        """A limb chain with a beam: the pair (upper, lower) that scores best together."""
+        cfg = self.config
+        i = PARENTS[j1]
+        upper = self._candidates(model, state, maps, j1, uv[i][None], cam[i][None],
+                                 rot[i][None], cfg.candidates)
+        beam = min(cfg.beam, upper.total.numel())
+        top = torch.topk(upper.total, beam).indices                          # (B,)
+        n2 = max(8, cfg.candidates // beam)
+        lower = self._candidates(model, state, maps, j2, upper.uv[top], upper.cam[top],
+                                 upper.rot[top], n2)
+        per = lower.total.numel() // beam
+        pair = upper.total[top].repeat_interleave(per) + lower.total         # (B * per,)
+        best = int(torch.argmax(pair))
+        self._commit(model, maps, j1, upper, int(top[best // per]), uv, cam, rot, angles, scores)
+        self._commit(model, maps, j2, lower, best, uv, cam, rot, angles, scores)
+
+    def _commit(self, model, maps, j: int, placed: _Placed, best: int, uv, cam, rot, angles,
+                scores) -> None:
+        """Accept candidate ``best`` of joint ``j`` and splat its template into the depth map."""
+        uv[j] = placed.uv[best]
+        cam[j] = placed.cam[best]
+        rot[j] = placed.rot[best]
+        angles[j - 1] = placed.angles[best]
+        scores[j] = placed.match[best]
+        seg = j - 1
+        tpl = model.renderer.template(seg)
+        keep = (tpl.weight > 0) & (tpl.along > _SPLAT_ENDS) & (tpl.along < 1 - _SPLAT_ENDS)
+        pix_uv, pix_z = deform_template(tpl.local[keep], placed.rot[best][None],
+                                        cam[PARENTS[j]][None], model.focal_px,
+                                        model.principal_px)
+        _splat_into(maps, pix_uv[0], pix_z[0] - _OCCLUSION_M, model.splat_radius[seg])
+
+    # ----------------------------------------------------------------------------------------
+    # Foreground
+    # ----------------------------------------------------------------------------------------
+
+    def _foreground(self, state: TrackState, img: torch.Tensor) -> torch.Tensor | None:
+        """``(H, W)`` foreground probability from the background model, or None."""
+        if state.background is None:
+            return None
+        diff2 = (img.float() - state.background).square().sum(-1)          # (H, W)
+        fg = 1.0 - torch.exp(-diff2 / (2 * 3 * 14.0 ** 2))
+        fg = torch.where(state.bg_known, fg, torch.full_like(fg, 0.5))
+        # A moving camera (most known background changed) makes the model useless.
+        known = state.bg_known
+        if bool(known.any()) and float(fg[known].mean()) > 0.5:
+            return None
+        return fg
+
+    def _update_background(self, state: TrackState, maps: FrameMaps,
+                           img: torch.Tensor) -> TrackState:
+        """Blend the frame into the background where the tracked body is not."""
+        width, height = state.background.shape[1], state.background.shape[0]
+        placed = torch.isfinite(maps.depth.view(height + 2, width + 2)[1:-1, 1:-1])
+        body = _dilate(placed, 15)
+        free = ~body
+        alpha = 0.05
+        first = free & ~state.bg_known
+        bg = torch.where(free[..., None], (1 - alpha) * state.background + alpha * img.float(),
+                         state.background)
+        bg = torch.where(first[..., None], img.float(), bg)
+        return replace(state, background=bg, bg_known=state.bg_known | free)
+
+    # ----------------------------------------------------------------------------------------
+    # Output
+    # ----------------------------------------------------------------------------------------
+
+    def outputs(self, model: TrackModel, state: TrackState
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One results row: ``joints2d (J, 2)`` px, ``joints3d (J, 3)`` m, ``angles (S, 3)``
+        degrees ``(z, y, x)``, ``scores (J,)``."""
+        return (state.uv.detach().cpu().double().numpy(),
+                state.cam.detach().cpu().double().numpy(),
+                torch.rad2deg(state.angles).detach().cpu().double().numpy(),
+                state.scores.clamp(0, 1).detach().cpu().double().numpy())
+
+
+def _mask_from_points(uv: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """``(H, W)`` bool with the nearest pixels of ``uv (M, 2)`` set."""
+    pix = torch.floor(uv + 0.5).long()
+    ok = (pix[:, 0] >= 0) & (pix[:, 0] < width) & (pix[:, 1] >= 0) & (pix[:, 1] < height)
+    mask = torch.zeros(height * width, dtype=torch.bool, device=uv.device)
+    mask[pix[ok, 1] * width + pix[ok, 0]] = True
+    return mask.view(height, width)
+
+
+def _dilate(mask: torch.Tensor, size: int) -> torch.Tensor:
+    """Binary dilation of an ``(H, W)`` bool mask by a ``size x size`` square."""
+    x = mask[None, None].to(torch.uint8 if mask.device.type == "cpu" else torch.float16)
+    x = x.float() if mask.device.type == "cpu" else x
+    # Separable: a row pass then a column pass, 2 * size instead of size^2 comparisons.
+    x = nn.functional.max_pool2d(x, (1, size), stride=1, padding=(0, size // 2))
+    x = nn.functional.max_pool2d(x, (size, 1), stride=1, padding=(size // 2, 0))
+    return x[0, 0] > 0
+
+
+def _splat_into(maps: FrameMaps, uv: torch.Tensor, values: torch.Tensor, radius: int) -> None:
+    """Write ``min(map, value)`` over a ``(2r+1)^2`` square around each point into the padded
+    depth map of ``maps`` (in place: the maps belong to this frame's step)."""
+    width, height = maps.width, maps.height
+    r = torch.arange(-radius, radius + 1, device=uv.device, dtype=uv.dtype)
+    off = torch.stack(torch.meshgrid(r, r, indexing="xy"), -1).reshape(-1, 2)   # (D, 2)
+    pts = (uv[:, None, :] + off[None]).reshape(-1, 2)                          # (M*D, 2)
+    u = torch.floor(pts[:, 0] + 0.5).long()
+    v = torch.floor(pts[:, 1] + 0.5).long()
+    ok = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    flat = (v[ok] + 1) * (width + 2) + (u[ok] + 1)
+    vals = values[:, None].expand(-1, off.shape[0]).reshape(-1)[ok].to(maps.depth.dtype)
+    maps.depth.scatter_reduce_(0, flat, vals, reduce="amin")
+
+
+def build_tracker(config: TrackerConfig | None = None) -> Tracker:
+    """The default tracker for ``config`` (the config builder of STYLE.md's habit 7)."""
+    return Tracker(config or TrackerConfig(), SkeletonFK(), HistogramBhattacharyya())
