@@ -92,7 +92,8 @@ def test_batched_match_equals_a_per_particle_loop():
     tracker = DeformablePatchTracker(frames[0], joints[0], widths)
     image = tracker._image(frames[1])
     gen = torch.Generator().manual_seed(0)
-    cand = torch.as_tensor(joints[1, 5], dtype=torch.float32) + 6 * torch.randn(16, 2, generator=gen)
+    noise = 6 * torch.randn(16, 2, generator=gen)
+    cand = torch.as_tensor(joints[1, 5], dtype=torch.float32) + noise
     parent = torch.as_tensor(joints[1, 4], dtype=torch.float32)
     fast = tracker.match(image, 5, parent, cand)
     slow = torch.stack([tracker.match(image, 5, parent, c[None])[0] for c in cand])

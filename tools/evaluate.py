@@ -17,7 +17,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from torchtrack.errors import UserError  # noqa: E402
-from torchtrack.metrics import evaluate, plot_errors, read_ground_truth, read_prediction  # noqa: E402
+from torchtrack.metrics import (  # noqa: E402
+    evaluate, plot_errors, read_ground_truth, read_prediction)
 
 
 def parse_args(argv):

@@ -30,7 +30,8 @@ TOOLS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TOOLS.parent))
 
 from torchtrack.errors import UserError  # noqa: E402
-from torchtrack.metrics import evaluate, plot_errors, read_ground_truth, read_prediction  # noqa: E402
+from torchtrack.metrics import (  # noqa: E402
+    evaluate, plot_errors, read_ground_truth, read_prediction)
 
 TRACKERS = {"3d": TOOLS / "track.py", "2d": TOOLS / "track2d.py"}
 # (key in the scores, column title, format); lost is a share, shown in per cent.
