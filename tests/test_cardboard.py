@@ -296,3 +296,18 @@ def test_non_finite_poses_score_zero(generator):
     sc = score_poses(maps, tpl, rot, origin, F_PX, C_PX)
     assert sc.coverage[0] == 1 and torch.all(sc.coverage[1:] == 0)
     assert torch.all(sc.bhattacharyya[1:] == 0)
+
+
+def test_tiles_and_executor_match_one_batch(generator):
+    from concurrent.futures import ThreadPoolExecutor
+    frame, card = _build(generator)
+    joints = _joints()
+    r = JOINT_INDEX["l_elbow"] - 1
+    rot, origin = _random_poses(generator, 37, joints, r)
+    tpl = card.segment(r)
+    maps = prepare_frame(quantize_colors(frame))
+    whole = score_poses(maps, tpl, rot, origin, F_PX, C_PX, tile=0)
+    with ThreadPoolExecutor(2) as pool:
+        tiled = score_poses(maps, tpl, rot, origin, F_PX, C_PX, tile=8, executor=pool)
+    for f in ("bhattacharyya", "agreement", "coverage", "foreground"):
+        torch.testing.assert_close(getattr(whole, f), getattr(tiled, f))

@@ -6,7 +6,11 @@ project, gather, histogram, Bhattacharyya, agreement, coverage); the per-frame w
 frame maps) is done once and not counted. The loop is written the way a user would with
 OpenCV: project with numpy, ``cv2.remap``, ``cv2.calcHist``, ``cv2.compareHist``.
 
-    python tools/bench_scoring.py [--threads T] [--p-eval P_EVAL] [--repeats R]
+    python tools/bench_scoring.py [--threads T] [--intra-op] [--p-eval P_EVAL ...] [--repeats R]
+
+By default the batched path runs its tiles on a pool of T Python threads with
+``torch.set_num_threads(1)`` (steady on a shared machine); ``--intra-op`` uses torch's own
+T intra-op threads instead.
 
 The last line reads ``N=4096 P=512: <batched> candidates/s batched, <loop> loop, ratio <r>``.
 Figures measured on a shared machine are noisy; take the best of several repeats.
@@ -17,6 +21,7 @@ import argparse
 import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -90,13 +95,16 @@ def opencv_loop(frame, local, ref_hist_cv, rot, origin):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--intra-op", action="store_true",
+                    help="torch intra-op threads instead of a pool of tile workers")
     ap.add_argument("--p-eval", type=int, nargs="*", default=[256, 128],
                     help="also time N=4096 on fixed random subsets of this many pixels")
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--loop-n", type=int, default=512, help="candidates timed in the loop")
     ap.add_argument("--device", default="cpu", help="device of the batched path (cpu, cuda)")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.threads if args.intra_op else 1)
+    pool = None if args.intra_op or args.threads < 2 else ThreadPoolExecutor(args.threads)
     frame, joints, card = make_scene()
     seg = JOINT_INDEX["spine"] - 1
     tpl = card.segment(seg)
@@ -115,13 +123,14 @@ def main() -> None:
     cv2.normalize(ref_cv, ref_cv, 1.0, 0.0, cv2.NORM_L1)
     rot_l, org_l = make_candidates(args.loop_n, joints[0], gen)
     t_loop = time_best(lambda: opencv_loop(frame, local_np, ref_cv, rot_l.double().numpy(),
-                                           org_l.double().numpy()), max(2, args.repeats // 3))
+                                           org_l.double().numpy()), max(3, args.repeats // 3))
     loop_rate = args.loop_n / t_loop
 
-    print(f"torch {torch.__version__}, {args.device}, {torch.get_num_threads()} threads, "
+    workers = f"{args.threads} tile workers x 1 thread" if pool else f"{args.threads} threads"
+    print(f"torch {torch.__version__}, {args.device}, {workers}, "
           f"frame {W}x{H}, "
           f"segment spine, P={p_total} template pixels; OpenCV loop {loop_rate:,.0f} "
-          f"candidates/s (best of {max(2, args.repeats // 3)} x {args.loop_n})")
+          f"candidates/s (best of {max(3, args.repeats // 3)} x {args.loop_n})")
     print("  (wall: best wall-clock time; cpu: best process CPU time, the figure least "
           "disturbed by other jobs on a shared machine)")
 
@@ -129,7 +138,8 @@ def main() -> None:
         rot, org = make_candidates(n, joints[0], gen)
         rot, org = rot.to(device), org.to(device)
         with torch.inference_mode():
-            fn = lambda: score_poses(maps, template, rot, org, F_PX, C_PX)  # noqa: E731
+            fn = lambda: score_poses(maps, template, rot, org, F_PX, C_PX,  # noqa: E731
+                                     executor=pool)
             wall = time_best(fn, args.repeats, sync=sync)
             cpu = time_best(fn, args.repeats, time.process_time, sync)
         print(f"N={n:5d} P_eval={template.num_pixels:4d}: {wall * 1e3:7.2f} ms wall, "

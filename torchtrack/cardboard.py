@@ -31,6 +31,7 @@ Conventions (owned here)
 from __future__ import annotations
 
 import math
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -601,7 +602,8 @@ _COUNT_FLOOR = 1e-30
 
 def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
                 origin_cam: torch.Tensor, focal_px: float,
-                principal_px: tuple[float, float], *, tile: int | None = None) -> Scores:
+                principal_px: tuple[float, float], *, tile: int | None = None,
+                executor: Executor | None = None) -> Scores:
     """Deform, project and score every candidate pose in one pass (the tracker's hot loop).
 
     What each candidate costs: one ``(3, 4) x (4, P)`` product (camera matrix, rotation,
@@ -616,7 +618,11 @@ def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
     On CPU the batch is cut into tiles of ``tile`` candidates (default ``CPU_TILE``) so that
     every intermediate stays in the cache: the tiles are batches themselves, and at
     ``P = 512`` a tile of 1024 runs about 1.5x faster than one 4096 batch. Elsewhere the whole
-    batch is one tile unless ``tile`` is given.
+    batch is one tile unless ``tile`` is given. With an ``executor`` (e.g. a
+    ``ThreadPoolExecutor`` of one worker per core, and ``torch.set_num_threads(1)``) the tiles
+    run concurrently (torch releases the GIL inside its kernels): on a machine shared with
+    other jobs this is far steadier than torch's own intra-op threads, which stall at every
+    operation's barrier when a core is taken away.
 
     Args:
         maps: the frame's :class:`FrameMaps`.
@@ -635,8 +641,11 @@ def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
     if tile is None:
         tile = CPU_TILE if rotation.device.type == "cpu" else n
     if n > tile > 0:
-        parts = [_score_poses_tile(maps, template, rotation[i:i + tile], origin_cam[i:i + tile],
-                                   focal_px, principal_px) for i in range(0, n, tile)]
+        def run(i: int) -> Scores:
+            return _score_poses_tile(maps, template, rotation[i:i + tile],
+                                     origin_cam[i:i + tile], focal_px, principal_px)
+        starts = range(0, n, tile)
+        parts = list(executor.map(run, starts) if executor is not None else map(run, starts))
         return Scores(*(torch.cat(t) for t in zip(*(
             (q.bhattacharyya, q.agreement, q.coverage, q.foreground) for q in parts))))
     return _score_poses_tile(maps, template, rotation, origin_cam, focal_px, principal_px)
