@@ -617,8 +617,8 @@ def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
 
     On CPU the batch is cut into tiles of ``tile`` candidates (default ``CPU_TILE``) so that
     every intermediate stays in the cache: the tiles are batches themselves, and at
-    ``P = 512`` tiles of 512 run about 1.5-3x faster than one 4096 batch (measured here). Elsewhere the whole
-    batch is one tile unless ``tile`` is given. With an ``executor`` (e.g. a
+    ``P = 512`` tiles of 512 run about 1.5-3x faster than one 4096 batch (measured here).
+    Elsewhere the whole batch is one tile unless ``tile`` is given. With an ``executor`` (e.g. a
     ``ThreadPoolExecutor`` of one worker per core, and ``torch.set_num_threads(1)``) the tiles
     run concurrently (torch releases the GIL inside its kernels): on a machine shared with
     other jobs this is far steadier than torch's own intra-op threads, which stall at every
