@@ -2,7 +2,8 @@
 """Run a tracker on every sequence of a suite, score each, and print one table.
 
     python tools/run_suite.py SUITE_DIR --tracker {3d,2d,both} [--out DIR] [--only NAMES]
-                              [--2d-args "..."] [--3d-args "..."] [extra tracker args]
+                              [--2d-args "..."] [--3d-args "..."] [--threads N]
+                              [extra tracker args]
 
 SUITE_DIR holds one SEQ folder per sequence (docs/CONTRACTS.md) and suite.json listing them.
 3d runs ``tools/track.py SEQ/video.mp4 --init SEQ/INIT.json --out OUT``, 2d runs
@@ -20,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shlex
 import subprocess
 import sys
@@ -55,6 +57,9 @@ def parse_args(argv):
     p.add_argument("--only", help="comma-separated sequence names to run (default: all)")
     p.add_argument("--2d-args", dest="args2d", default="", help="arguments for track2d.py only")
     p.add_argument("--3d-args", dest="args3d", default="", help="arguments for track.py only")
+    p.add_argument("--threads", type=int, default=1,
+                   help="CPU threads per tracker run (OMP_NUM_THREADS; default 1: on a busy "
+                        "machine more threads contend and can run 20x slower)")
     p.add_argument("--eval-only", action="store_true",
                    help="score the results already in OUT instead of running the trackers")
     return p.parse_known_args(argv)
@@ -92,12 +97,16 @@ def video_of(seq: Path) -> Path:
     raise UserError(f"{seq} has no video.mp4")
 
 
-def run_tracker(kind: str, seq: Path, out: Path, extra: list[str]) -> dict:
+def run_tracker(kind: str, seq: Path, out: Path, extra: list[str], threads: int = 1) -> dict:
     """Run one tracker on one sequence; returns {"status", "message", "wall_s"}."""
     cmd = [sys.executable, str(TRACKERS[kind]), str(video_of(seq)), "--init",
-           str(seq / "INIT.json"), "--out", str(out), *extra]
+           str(seq / "INIT.json"), "--out", str(out)]
+    if kind == "2d":
+        cmd += ["--threads", str(threads)]
+    cmd += extra
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
@@ -192,6 +201,8 @@ def main(argv=None) -> int:
                 raise UserError(f"--only names {', '.join(unknown)}, not in the suite "
                                 f"({', '.join(names)})")
             names = [n for n in names if n in wanted]
+        if args.threads < 1:
+            raise UserError("--threads must be at least 1")
         trackers = ["3d", "2d"] if args.tracker == "both" else [args.tracker]
         if "3d" in trackers and not TRACKERS["3d"].exists() and not args.eval_only:
             msg = f"the 3D tracker {TRACKERS['3d']} does not exist (yet)"
@@ -215,7 +226,7 @@ def main(argv=None) -> int:
                     continue
                 else:
                     print(f"run_suite: {t} on {name} ...", file=sys.stderr, flush=True)
-                    run = run_tracker(t, seq, run_dir, [*extra, *own[t]])
+                    run = run_tracker(t, seq, run_dir, [*extra, *own[t]], args.threads)
                     if run["status"] != "ok":
                         print(f"run_suite: {t} failed on {name}: {run['message']}",
                               file=sys.stderr)
