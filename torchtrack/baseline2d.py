@@ -38,10 +38,11 @@ import numpy as np
 import torch
 import torch.nn.functional as tnf
 
+from .annotation import load_init
 from .errors import UserError, check_tensor
 from .histogram import bhattacharyya, color_bins, hard_histogram, num_bins
 from .results import ResultsWriter
-from .skeleton import BONE_FRACTIONS, JOINT_INDEX, JOINTS, PARENTS, SEGMENTS, WIDTH_FRACTIONS
+from .skeleton import BONE_FRACTIONS, JOINT_INDEX, PARENTS, SEGMENTS, WIDTH_FRACTIONS
 from .video import CorruptFrame, VideoReader
 
 ROOT = 0
@@ -209,7 +210,7 @@ class DeformablePatchTracker:
                          segment_patch_points(parent_uv[1:], joints[1:], self.widths,
                                               self.grid)])              # (J, P, 2)
         colours, inside = sample_colours(image, pts)
-        self.ref_hist = patch_histogram(colours, inside)  # (J, K^3)
+        self.ref_hist = patch_histogram(colours, inside)                 # (J, K)
 
         N = config.particles
         offset = torch.cat([joints[:1], rest])[:, None].expand(-1, N, -1).clone()
@@ -279,44 +280,12 @@ class DeformablePatchTracker:
 
 # ----------------------------------------------------------------------------- running on a video
 
-def _parse_init_minimal(path: Path) -> tuple[int, np.ndarray, dict]:
-    """INIT.json's ``frame``, ``joints`` and ``widths_px``, for when torchtrack.annotation is
-    not there."""
-    if not path.exists():
-        raise UserError(f"INIT.json not found: {path}")
-    try:
-        data = json.loads(path.read_text())
-        joints = np.array([data["joints"][name] for name in JOINTS], float).reshape(16, 2)
-    except json.JSONDecodeError as e:
-        raise UserError(f"{path} is not valid JSON: {e}") from None
-    except KeyError as e:
-        raise UserError(f"{path}: 'joints' must give all 16 joints; {e} is missing") from None
-    except (TypeError, ValueError):
-        raise UserError(f"{path}: every joint must be [u, v] in pixels") from None
-    if not np.isfinite(joints).all():
-        raise UserError(f"{path}: joint coordinates must be finite numbers")
-    return int(data.get("frame", 0)), joints, dict(data.get("widths_px") or {})
-
-
 def read_init(path: str | os.PathLike, image_size: tuple[int, int]) -> tuple[int, np.ndarray,
                                                                               np.ndarray]:
     """INIT.json -> ``(frame, joints_uv (16, 2), widths_px (15,))``, through
-    :func:`torchtrack.annotation.load_init` where it exists."""
-    try:
-        from .annotation import load_init
-    except ImportError:
-        frame, joints, given = _parse_init_minimal(Path(path))
-        widths = default_widths_px(joints)
-        for name, w in given.items():
-            if name not in SEGMENTS:
-                raise UserError(f"{path}: widths_px names {name!r}, which is not a segment")
-            widths[SEGMENTS.index(name)] = float(w)
-        return frame, joints, widths
+    :func:`torchtrack.annotation.load_init` (which checks it and fills default widths)."""
     ann = load_init(path, image_size)
-    joints = np.asarray(ann.joints_uv, float).reshape(16, 2)
-    widths = getattr(ann, "widths_px", None)
-    widths = default_widths_px(joints) if widths is None else np.asarray(widths, float)
-    return int(getattr(ann, "frame", 0)), joints, widths.reshape(15)
+    return int(ann.frame), np.array(ann.joints_uv, float), np.array(ann.widths_px, float)
 
 
 @dataclass
