@@ -1,0 +1,462 @@
+"""tools/track.py and torchtrack.run: bad input, streaming, resuming, smoothing, the files.
+
+Every run is ``main(argv)`` in-process on one tiny rendered clip (160x120, 12 frames) with a
+fast configuration; what is checked is the command's behaviour, not the tracking accuracy
+(tests/test_tracker.py does that).
+"""
+from __future__ import annotations
+
+import importlib.util
+import io
+import json
+import shutil
+import weakref
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import torchtrack.tracker as tracker_mod
+from torchtrack.results import FILES, header, read_results, read_table
+from torchtrack.run import Progress, moving_average
+from torchtrack.skeleton import JOINTS, SEGMENTS
+from torchtrack.synth import DEMO_BVH, SynthOptions, render_sequence
+from torchtrack.video import VideoReader
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("track_cli", ROOT / "tools" / "track.py")
+track_cli = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(track_cli)
+
+FRAMES = 12
+FAST = "candidates: 16\nroot_candidates: 16\nbeam: 2\ntemplate_pixels: 64\neval_pixels: 32\n"
+
+
+@pytest.fixture(scope="session")
+def clip(tmp_path_factory) -> dict:
+    """A rendered 12-frame clip, the same as an image folder, and a fast configuration."""
+    root = tmp_path_factory.mktemp("track_cli")
+    seq = root / "seq"
+    render_sequence(DEMO_BVH, seq, SynthOptions(size=(160, 120), length=FRAMES, rest_frames=2,
+                                                blend_frames=4, keep_depth_motion=False),
+                    progress=False)
+    images = root / "images"
+    images.mkdir()
+    for i, img in VideoReader(seq / "video.mp4").frames():
+        cv2.imwrite(str(images / f"{i:04d}.png"), img)
+    config = root / "fast.yaml"
+    config.write_text(FAST)
+    return {"root": root, "video": seq / "video.mp4", "init": seq / "INIT.json",
+            "images": images, "config": config, "init_data": json.loads((seq / "INIT.json")
+                                                                        .read_text())}
+
+
+@pytest.fixture(scope="session")
+def reference(clip, tmp_path_factory) -> Path:
+    """One uninterrupted run of the whole clip, with the pictures and motion.bvh."""
+    out = tmp_path_factory.mktemp("reference") / "out"
+    assert track_cli.main([str(clip["video"]), "--init", str(clip["init"]), "--out", str(out),
+                           "--config", str(clip["config"]), "--quiet"]) == 0
+    return out
+
+
+def track(clip, out, *extra, video=None, init=None):
+    """Run the command on the clip with the fast configuration; returns its exit status."""
+    argv = [str(video or clip["video"]), "--out", str(out), "--config", str(clip["config"]),
+            "--quiet", *extra]
+    if "--auto-init" not in extra:
+        argv += ["--init", str(init or clip["init"])]
+    return track_cli.main(argv)
+
+
+def write_init(clip, path, **joints) -> Path:
+    data = json.loads(json.dumps(clip["init_data"]))
+    data["joints"].update(joints)
+    path.write_text(json.dumps(data))
+    return path
+
+
+def error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("track.py: error: ")
+    return err[0]
+
+
+def csv_text(out: Path) -> dict:
+    return {name: (out / name).read_text() for name in FILES}
+
+
+# ----------------------------------------------------------------------------- bad input
+
+def _bad_inputs(clip, tmp: Path) -> dict:
+    j = clip["init_data"]["joints"]
+    empty = tmp / "empty.mp4"
+    cv2.VideoWriter(str(empty), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (160, 120)).release()
+    if not empty.exists():
+        empty.write_bytes(b"")
+    notvideo = tmp / "notes.mp4"
+    notvideo.write_text("not a video\n")
+    noimages = tmp / "noimages"
+    noimages.mkdir()
+    (noimages / "readme.txt").write_text("no pictures here\n")
+    notjson = tmp / "notjson.json"
+    notjson.write_text("{\"frame\": 0, \"joints\": {")
+    nojoints = tmp / "nojoints.json"
+    nojoints.write_text(json.dumps({"frame": 0, "height_m": 1.7}))
+    sh = j["r_shoulder"]
+    arm_out = write_init(clip, tmp / "arm_out.json", r_elbow=[sh[0] - 16.0, sh[1] + 1.0],
+                         r_wrist=[sh[0] - 28.0, sh[1] + 2.0])
+    badkey = tmp / "badkey.yaml"
+    badkey.write_text("candidatez: 16\n")
+    return {
+        "missing video": dict(video=tmp / "nowhere.mp4"),
+        "unreadable video": dict(video=notvideo),
+        "empty video": dict(video=empty),
+        "folder without images": dict(video=noimages),
+        "INIT.json not JSON": dict(init=notjson),
+        "INIT.json without joints": dict(init=nojoints),
+        "INIT.json missing": dict(init=tmp / "nowhere.json"),
+        "joint outside the frame": dict(init=write_init(clip, tmp / "outside.json",
+                                                        head=[80.0, -30.0])),
+        "bone of zero length": dict(init=write_init(clip, tmp / "zero.json",
+                                                    r_wrist=j["r_elbow"])),
+        "arm held out sideways": dict(init=arm_out),
+        "--start past the end": dict(extra=("--start", str(FRAMES))),
+        "--end before --start": dict(extra=("--start", "5", "--end", "3")),
+        "unknown config key": dict(extra=("--config", str(badkey))),
+        "--device cuda without a GPU": dict(extra=("--device", "cuda")),
+        "unknown option": dict(extra=("--frobnicate", "5")),
+        "--resume with no earlier run": dict(extra=("--resume",)),
+    }
+
+
+BAD = ["missing video", "unreadable video", "empty video", "folder without images",
+       "INIT.json not JSON", "INIT.json without joints", "INIT.json missing",
+       "joint outside the frame", "bone of zero length", "arm held out sideways",
+       "--start past the end", "--end before --start", "unknown config key",
+       "--device cuda without a GPU", "unknown option", "--resume with no earlier run"]
+
+
+@pytest.mark.parametrize("case", BAD)
+def test_bad_input_is_one_line_status_2_and_writes_nothing(clip, tmp_path, capsys, case):
+    if case == "--device cuda without a GPU":
+        import torch
+        if torch.cuda.is_available():
+            pytest.skip("a GPU is here")
+    bad = _bad_inputs(clip, tmp_path)[case]
+    out = tmp_path / "out"
+    status = track(clip, out, *bad.get("extra", ()), video=bad.get("video"),
+                   init=bad.get("init"))
+    line = error_line(capsys)
+    assert status == 2, line
+    assert not out.exists(), f"{case}: {sorted(p.name for p in out.iterdir())}"
+
+
+def test_bad_input_leaves_an_earlier_run_untouched(clip, reference, tmp_path, capsys):
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert track(clip, out, "--start", "99") == 2
+    assert "past the end" in error_line(capsys)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+# ----------------------------------------------------------------------------- the files
+
+def test_output_files_parse_as_interface_md_says(clip, reference):
+    out = reference
+    for name in FILES:
+        kind = name[:-4]
+        lines = (out / name).read_text().splitlines()
+        assert lines[0] == ",".join(header(kind))
+        assert len(lines) == 1 + FRAMES
+        frames, values = read_table(out / name, kind)
+        assert frames.tolist() == list(range(FRAMES))
+        assert np.isfinite(values).all()
+    assert header("joints2d")[1:3] == ["pelvis_u", "pelvis_v"]
+    assert header("angles")[1:4] == ["spine_z", "spine_y", "spine_x"]
+    assert header("scores")[1:] == list(JOINTS)
+    res = read_results(out)
+    assert ((res.scores >= 0) & (res.scores <= 1)).all()
+    # The annotated frame's row is the annotation.
+    init = np.array([clip["init_data"]["joints"][j] for j in JOINTS])
+    np.testing.assert_allclose(res.joints2d[0], init, atol=1e-3)
+
+    meta = json.loads((out / "track.json").read_text())
+    for key in ("version", "config", "focal_px", "focal_source", "bone_lengths_m",
+                "frames_tracked", "fps_achieved", "status"):
+        assert key in meta, key
+    assert meta["status"] == "complete" and meta["frames_tracked"] == FRAMES
+    assert meta["config"]["candidates"] == 16
+    assert meta["focal_px"] == pytest.approx(clip["init_data"]["focal_px"])
+    assert "INIT.json" in meta["focal_source"]
+    assert list(meta["bone_lengths_m"]) == list(SEGMENTS)
+    assert all(v > 0 for v in meta["bone_lengths_m"].values())
+    assert meta["fps_achieved"] > 0
+
+    bvh = (out / "motion.bvh").read_text()
+    assert bvh.startswith("HIERARCHY\nROOT pelvis") and f"Frames: {FRAMES}" in bvh
+    assert all(f"JOINT {j}" in bvh for j in JOINTS[1:])
+    assert (out / "overlay.mp4").stat().st_size > 0
+    assert len(VideoReader(out / "overlay.mp4")) == FRAMES
+
+
+def test_progress_redraws_on_a_terminal_and_prints_lines_into_a_pipe():
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    tty, pipe = Tty(), io.StringIO()
+    for stream in (tty, pipe):
+        prog = Progress(5, stream=stream, pipe_every_s=0.0)
+        prog.every = 0.0
+        for f in range(5):
+            prog.update(f)
+        prog.close()
+    assert tty.getvalue().count("\r") == 5 and tty.getvalue().endswith("\n")
+    assert tty.getvalue().count("\n") == 1
+    lines = pipe.getvalue().splitlines()
+    assert "\r" not in pipe.getvalue() and len(lines) == 5
+    assert lines[-1].startswith("tracking [" + "#" * 24 + "] 5/5 frames (frame 4)")
+    assert " fps, " in lines[-1]
+    # Piped, the default is a line every few seconds, and always the last one.
+    pipe = io.StringIO()
+    prog = Progress(100, stream=pipe)
+    for f in range(100):
+        prog.update(f)
+    assert len(pipe.getvalue().splitlines()) <= 3 and "100/100" in pipe.getvalue()
+
+
+def test_progress_line_of_a_run_on_stderr(clip, tmp_path, capsys):
+    argv = [str(clip["video"]), "--init", str(clip["init"]), "--out", str(tmp_path / "o"),
+            "--config", str(clip["config"]), "--end", "4", "--no-visuals"]
+    assert track_cli.main(argv) == 0
+    err = capsys.readouterr().err
+    assert "tracking [" in err and "4/4 frames" in err and "fps" in err
+    assert "tracked frames 0-3" in err.splitlines()[-1]
+
+
+# ----------------------------------------------------------------------------- streaming
+
+def test_frames_are_streamed_not_held(clip, tmp_path, monkeypatch):
+    """At most a few decoded frames are alive at any time (constant memory)."""
+    alive: list = []
+    most = [0]
+    frames = VideoReader.frames
+
+    def counting(self, start=0, end=None):
+        for i, img in frames(self, start, end):
+            alive.append(weakref.ref(img))
+            most[0] = max(most[0], sum(r() is not None for r in alive))
+            yield i, img
+            del img
+
+    monkeypatch.setattr(VideoReader, "frames", counting)
+    assert track(clip, tmp_path / "out", "--no-visuals") == 0
+    assert len(alive) >= FRAMES - 1
+    assert most[0] <= 3
+
+
+def test_rows_are_on_disk_while_tracking(clip, tmp_path, monkeypatch):
+    """Each frame's rows are flushed to all four files before the next frame is tracked."""
+    out = tmp_path / "out"
+    seen = []
+
+    original = tracker_mod.Tracker.step
+
+    def spying(self, model, state, frame):
+        seen.append({n: len((out / n).read_text().splitlines()) - 1 for n in FILES})
+        return original(self, model, state, frame)
+
+    monkeypatch.setattr(tracker_mod.Tracker, "step", spying)
+    assert track(clip, out, "--end", "5", "--no-visuals") == 0
+    assert [s["joints2d.csv"] for s in seen] == [1, 2, 3, 4]
+    assert all(len(set(s.values())) == 1 for s in seen)
+
+
+# ----------------------------------------------------------------------------- stopping early
+
+def test_corrupt_middle_frame_keeps_the_frames_before_it(clip, tmp_path, capsys):
+    images = tmp_path / "images"
+    shutil.copytree(clip["images"], images)
+    (images / "0006.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    out = tmp_path / "out"
+    assert track(clip, out, video=images) == 0
+    err = capsys.readouterr().err
+    assert "frame 6 could not be decoded" in err and "frames 0-5 are written" in err
+    res = read_results(out)
+    assert res.frames.tolist() == list(range(6))
+    meta = json.loads((out / "track.json").read_text())
+    assert meta["status"] == "stopped" and meta["last_frame"] == 5
+    assert "frame 6" in meta["message"]
+    assert (out / "motion.bvh").exists() and (out / "overlay.mp4").exists()
+
+
+def test_video_ending_before_its_frame_count_keeps_what_was_tracked(clip, tmp_path, capsys,
+                                                                     monkeypatch):
+    monkeypatch.setattr(VideoReader, "__len__", lambda self: FRAMES + 5)
+    out = tmp_path / "out"
+    assert track(clip, out, "--no-visuals") == 0
+    assert "ended early, at frame 12" in capsys.readouterr().err
+    assert read_results(out).frames.tolist() == list(range(FRAMES))
+    assert json.loads((out / "track.json").read_text())["status"] == "stopped"
+
+
+# ----------------------------------------------------------------------------- resuming
+
+def _rows(out: Path) -> dict:
+    return {name: (out / name).read_text().splitlines() for name in FILES}
+
+
+def _assert_unique_contiguous(out: Path, n: int) -> None:
+    for name in FILES:
+        frames, _ = read_table(out / name, name[:-4])
+        assert frames.tolist() == list(range(n)), name
+
+
+def test_resume_after_a_shorter_run_writes_nothing_twice(clip, reference, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert track(clip, out, "--end", "5", "--no-visuals") == 0
+    first = _rows(out)
+    assert track(clip, out, "--resume") == 0
+    _assert_unique_contiguous(out, FRAMES)
+    after, whole = _rows(out), _rows(reference)
+    for name in FILES:
+        assert after[name][:6] == first[name]        # rows already written are untouched
+        assert first[name] == whole[name][:6]        # and are the uninterrupted run's (seeded)
+    meta = json.loads((out / "track.json").read_text())
+    assert meta["resumed_from"] == 5 and meta["status"] == "complete"
+    assert (out / "overlay.mp4").exists() and (out / "motion.bvh").exists()
+    # Resuming a finished run adds nothing.
+    assert track(clip, out, "--resume", "--no-visuals") == 0
+    assert "nothing to resume" in capsys.readouterr().err
+    assert _rows(out) == after
+
+
+def test_ctrl_c_keeps_rows_and_resume_continues(clip, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "out"
+    frames = VideoReader.frames
+
+    def interrupted(self, start=0, end=None):
+        for i, img in frames(self, start, end):
+            if i == 7:
+                raise KeyboardInterrupt
+            yield i, img
+
+    monkeypatch.setattr(VideoReader, "frames", interrupted)
+    assert track(clip, out) == 130
+    assert "interrupted: frames 0-6 are written (continue with --resume)" in \
+        capsys.readouterr().err
+    _assert_unique_contiguous(out, 7)
+    meta = json.loads((out / "track.json").read_text())
+    assert meta["status"] == "interrupted" and meta["last_frame"] == 6
+    assert not (out / "overlay.mp4").exists()
+    kept = _rows(out)
+    # A crash in the middle of a row: joints3d.csv has half of frame 7's.
+    with open(out / "joints3d.csv", "a", newline="") as f:
+        f.write("7,0.1,0.2")
+    monkeypatch.setattr(VideoReader, "frames", frames)
+    assert track(clip, out, "--resume", "--no-visuals") == 0
+    _assert_unique_contiguous(out, FRAMES)
+    after = _rows(out)
+    for name in FILES:
+        assert after[name][:8] == kept[name]
+
+
+def test_resume_refuses_other_options(clip, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert track(clip, out, "--end", "3", "--no-visuals") == 0
+    before = _rows(out)
+    assert track(clip, out, "--resume", "--candidates", "17") == 2
+    assert "configuration differs" in error_line(capsys)
+    assert _rows(out) == before
+
+
+# ----------------------------------------------------------------------------- smoothing
+
+def test_moving_average():
+    t = np.arange(9, dtype=float)
+    line = np.stack([2 * t + 1, -t], 1)                       # (F, 2) linear motion
+    for window in (2, 3, 4, 5):
+        np.testing.assert_allclose(moving_average(line, window), line, atol=1e-12)
+    zig = np.array([[0.0], [1.0], [0.0], [1.0], [0.0]])
+    np.testing.assert_allclose(moving_average(zig, 3)[1:-1, 0], [1 / 3, 2 / 3, 1 / 3])
+    np.testing.assert_allclose(moving_average(zig, 2)[1:-1, 0], [0.5, 0.5, 0.5])
+    with_nan = np.array([[0.0], [np.nan], [3.0], [6.0], [9.0]])
+    out = moving_average(with_nan, 3)
+    assert np.isnan(out[1, 0]) and out[2, 0] == pytest.approx(4.5) and out[3, 0] == 6.0
+    angles = np.array([[170.0], [179.0], [-179.0], [-170.0]])    # degrees, across +-180
+    out = moving_average(angles, 3, period=360.0)
+    np.testing.assert_allclose(out[:, 0], [170.0, 179.0 - 7 / 3, -179.0 + 7 / 3, -170.0],
+                               atol=1e-9)
+    assert np.array_equal(moving_average(line, 1), line)
+
+
+def test_smooth_option_rewrites_and_keeps_the_raw_rows(clip, reference, tmp_path):
+    out = tmp_path / "out"
+    assert track(clip, out, "--smooth", "3", "--no-visuals") == 0
+    for kind in ("joints2d", "joints3d", "angles"):
+        raw = (out / f"{kind}_raw.csv").read_text()
+        assert raw == (reference / f"{kind}.csv").read_text()     # the rows as tracked
+        frames, values = read_table(out / f"{kind}.csv", kind)
+        _, raw_values = read_table(out / f"{kind}_raw.csv", kind)
+        assert frames.tolist() == list(range(FRAMES))
+        want = moving_average(raw_values, 3, period=360.0 if kind == "angles" else None)
+        np.testing.assert_allclose(values, want, rtol=1e-5, atol=1e-5)
+    assert (out / "scores.csv").read_text() == (reference / "scores.csv").read_text()
+    assert json.loads((out / "track.json").read_text())["smoothed"] == 3
+
+
+# ----------------------------------------------------------------------------- auto-init, pictures
+
+def test_auto_init_writes_the_init_json_it_used(clip, tmp_path, monkeypatch):
+    import torchtrack.autoinit as autoinit
+
+    calls = []
+
+    def detect(frame_bgr, frame=0, strict=True):
+        calls.append((frame_bgr.shape, frame))
+        return {"_source": "test", "frame": frame, "joints": clip["init_data"]["joints"]}
+
+    monkeypatch.setattr(autoinit, "detect_init", detect)
+    out = tmp_path / "out"
+    assert track(clip, out, "--auto-init", "--end", "4", "--no-visuals") == 0
+    assert calls == [((120, 160, 3), 0)]
+    written = json.loads((out / "INIT.json").read_text())
+    assert written["joints"] == clip["init_data"]["joints"]
+    meta = json.loads((out / "track.json").read_text())
+    assert meta["auto_init"] and meta["init"] == str(out / "INIT.json")
+    assert "field of view" in meta["focal_source"]
+    assert read_results(out).frames.tolist() == [0, 1, 2, 3]
+
+
+def test_auto_init_failure_is_a_user_error(clip, tmp_path, capsys, monkeypatch):
+    import torchtrack.autoinit as autoinit
+    from torchtrack.errors import UserError
+
+    def detect(frame_bgr, frame=0, strict=True):
+        raise UserError("no person found on frame 0")
+
+    monkeypatch.setattr(autoinit, "detect_init", detect)
+    out = tmp_path / "out"
+    assert track(clip, out, "--auto-init") == 2
+    assert "no person found" in error_line(capsys)
+    assert not out.exists()
+
+
+def test_a_failing_picture_never_loses_the_results(clip, reference, tmp_path, capsys,
+                                                   monkeypatch):
+    import torchtrack.views as views
+
+    def broken(outdir, video=None):
+        raise RuntimeError("the codec is gone\nsecond line")
+
+    monkeypatch.setattr(views, "write_visuals", broken)
+    out = tmp_path / "out"
+    assert track(clip, out) == 0
+    err = capsys.readouterr().err
+    assert "warning: pictures not written: the codec is gone" in err
+    assert csv_text(out) == csv_text(reference)
+    assert (out / "motion.bvh").exists()
