@@ -94,7 +94,7 @@ def test_run_suite_runs_the_2d_baseline_and_writes_the_table(tmp_path, capsys):
                            "--2d-args", "--particles 20"]) == 0
     table = json.loads((out / "table.json").read_text())
     rows = {r["sequence"]: r for r in table["rows"]}
-    assert set(rows) == {"walk", "stand", "mean"}
+    assert set(rows) == {"walk", "stand", "mean of 2"}
     cell = rows["walk"]["2d"]
     assert cell["status"] == "ok" and cell["frames"] == 4  # frames 1..4 scored
     assert cell["err2d_mean_px"] < 20 and cell["mpjpe_mm"] is None and cell["fps"] > 0
@@ -107,8 +107,10 @@ def test_run_suite_runs_the_2d_baseline_and_writes_the_table(tmp_path, capsys):
     # Scoring again without running, on one sequence only.
     assert run_suite.main([str(suite), "--tracker", "2d", "--out", str(out), "--eval-only",
                            "--only", "stand"]) == 0
-    assert [r["sequence"] for r in json.loads((out / "table.json").read_text())["rows"]] == \
-        ["stand"]
+    rows = json.loads((out / "table.json").read_text())["rows"]
+    assert [r["sequence"] for r in rows] == ["stand"]
+    # Without --end all 7 frames after the annotated one are scored: 3 were never tracked.
+    assert rows[0]["2d"]["frames"] == 7 and rows[0]["2d"]["lost"] >= 3 / 7
 
 
 def test_run_suite_bad_input_exits_2(tmp_path, capsys):

@@ -12,7 +12,8 @@ tracker (e.g. ``--end 60 --seed 1``); ``--2d-args``/``--3d-args`` go to one only
 
 Each run's results, its scores (eval.json) and its error plot (error.png) land in
 OUT/<tracker>/<sequence>/; the table is printed and written as OUT/table.md and OUT/table.json.
-Frames are scored from the one after the annotated frame to the last one tracked. Exit
+Frames are scored from the one after the annotated frame (or --start) to --end (or the end of
+the sequence); frames a tracker did not write count as lost. Exit
 status 2 on a user error; a sequence whose tracker fails is reported in the table and the
 others still run.
 """
@@ -57,6 +58,8 @@ def parse_args(argv):
     p.add_argument("--only", help="comma-separated sequence names to run (default: all)")
     p.add_argument("--2d-args", dest="args2d", default="", help="arguments for track2d.py only")
     p.add_argument("--3d-args", dest="args3d", default="", help="arguments for track.py only")
+    p.add_argument("--start", type=int, help="first frame to track (passed to the trackers)")
+    p.add_argument("--end", type=int, help="frame to stop before (passed to the trackers)")
     p.add_argument("--threads", type=int, default=1,
                    help="CPU threads per tracker run (OMP_NUM_THREADS; default 1: on a busy "
                         "machine more threads contend and can run 20x slower)")
@@ -115,18 +118,22 @@ def run_tracker(kind: str, seq: Path, out: Path, extra: list[str], threads: int 
     return {"status": "ok", "message": "", "wall_s": wall}
 
 
-def score(seq: Path, out: Path, run: dict, label: str) -> tuple[dict, object]:
-    """Score a results folder; returns the row cell dict and the Evaluation (or None)."""
-    gt, meta = read_ground_truth(seq)
+def score(seq: Path, out: Path, run: dict, label: str, start: int | None = None,
+          end: int | None = None) -> tuple[dict, object]:
+    """Score a results folder on the frames the tracker was asked for: from the one after the
+    annotated frame (or ``start``) to ``end`` (or the last ground-truth frame); frames it did
+    not write count as lost. Returns the row cell dict and the Evaluation (or None)."""
+    gt, _ = read_ground_truth(seq)
     try:
         pred = read_prediction(out)
     except UserError as e:
-        return {**run, "status": run.get("status", "failed"), "message": str(e)}, None
-    if len(pred.frames) < 2:
-        return {**run, "status": "failed", "message": "fewer than 2 frames tracked"}, None
+        return {**run, "status": "failed", "message": str(e)}, None
     init = json.loads((seq / "INIT.json").read_text()) if (seq / "INIT.json").exists() else {}
-    start = max(int(init.get("frame", 0)) + 1, int(pred.frames.min()))
-    ev = evaluate(gt, pred, start=start, end=int(pred.frames.max()) + 1)
+    first = max(int(init.get("frame", 0)) + 1, start if start is not None else 0)
+    stop = int(gt.frames.max()) + 1 if end is None else end
+    if stop <= first:
+        return {**run, "status": "failed", "message": "no frames to score"}, None
+    ev = evaluate(gt, pred, start=first, end=stop)
     d = ev.to_dict()
     fps = None
     track_json = out / "track.json"
@@ -142,7 +149,9 @@ def score(seq: Path, out: Path, run: dict, label: str) -> tuple[dict, object]:
     plot_errors({label: ev}, out / "error.png", title=f"{seq.name}: {label} 2D error per joint")
     cell = {k: d.get(k) for k, _, _ in COLUMNS}
     cell.update(status=run.get("status", "ok"), message=run.get("message", ""),
-                frames=d["frames"])
+                frames=d["frames"], missing=d["missing"])
+    if run.get("status", "ok") == "ok" and d["missing"] > 0:
+        cell["message"] = f"{100 * d['missing']:.0f}% of joints missing (counted as lost)"
     return cell, ev
 
 
@@ -159,7 +168,7 @@ def make_table(rows: list[dict], trackers: list[str]) -> list[list[str]]:
         head += [f"{title} {t}" if len(trackers) > 1 else title for t in trackers]
     body = []
     for r in rows:
-        line = [r["sequence"], {True: "yes", False: "no"}.get(r.get("depth_motion"), "?")]
+        line = [r["sequence"], {True: "yes", False: "no"}.get(r.get("depth_motion"), "")]
         for key, _, spec in COLUMNS:
             for t in trackers:
                 c = r.get(t) or {}
@@ -170,13 +179,15 @@ def make_table(rows: list[dict], trackers: list[str]) -> list[list[str]]:
 
 
 def mean_row(rows: list[dict], trackers: list[str]) -> dict:
-    out = {"sequence": "mean", "depth_motion": None}
+    """The mean of each column over the sequences where every tracker succeeded (so that
+    trackers are compared on the same sequences)."""
+    common = [r for r in rows if all((r.get(t) or {}).get("status") == "ok" for t in trackers)]
+    out = {"sequence": f"mean of {len(common)}", "depth_motion": None}
     for t in trackers:
-        ok = [r[t] for r in rows if (r.get(t) or {}).get("status") == "ok"]
-        cell = {"status": "ok" if ok else "failed"}
+        cell = {"status": "ok" if common else "failed"}
         for key, _, _ in COLUMNS:
-            vals = [c[key] for c in ok if c.get(key) is not None]
-            cell[key] = sum(vals) / len(vals) if vals and len(vals) == len(ok) else None
+            vals = [r[t].get(key) for r in common]
+            cell[key] = sum(vals) / len(vals) if vals and None not in vals else None
         out[t] = cell
     return out
 
@@ -211,6 +222,8 @@ def main(argv=None) -> int:
             print(f"run_suite: {msg}; its columns stay empty", file=sys.stderr)
         out = Path(args.out) if args.out else Path("runs") / suite.resolve().name
         own = {"2d": shlex.split(args.args2d), "3d": shlex.split(args.args3d)}
+        frame_args = [*(["--start", str(args.start)] if args.start is not None else []),
+                      *(["--end", str(args.end)] if args.end is not None else [])]
         rows = []
         for name in names:
             seq = suite / name
@@ -226,12 +239,14 @@ def main(argv=None) -> int:
                     continue
                 else:
                     print(f"run_suite: {t} on {name} ...", file=sys.stderr, flush=True)
-                    run = run_tracker(t, seq, run_dir, [*extra, *own[t]], args.threads)
+                    run = run_tracker(t, seq, run_dir, [*frame_args, *extra, *own[t]],
+                                      args.threads)
                     if run["status"] != "ok":
                         print(f"run_suite: {t} failed on {name}: {run['message']}",
                               file=sys.stderr)
-                row[t], ev = score(seq, run_dir, run, t) if run["status"] == "ok" or \
-                    (run_dir / "joints2d.csv").exists() else ({**run}, None)
+                row[t], ev = score(seq, run_dir, run, t, args.start, args.end) \
+                    if run["status"] == "ok" or (run_dir / "joints2d.csv").exists() \
+                    else ({**run}, None)
                 if ev is not None:
                     evals[t] = ev
             if len(evals) > 1:
@@ -253,7 +268,7 @@ def main(argv=None) -> int:
         for r in rows:
             for t in trackers:
                 c = r.get(t) or {}
-                if c.get("status") != "ok":
+                if c.get("status") != "ok" or c.get("message"):
                     print(f"run_suite: {r['sequence']} {t}: {c.get('message', '')}",
                           file=sys.stderr)
     except UserError as e:
