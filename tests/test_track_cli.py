@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 
 import torchtrack.tracker as tracker_mod
 from torchtrack.results import FILES, header, read_results, read_table
@@ -31,6 +32,16 @@ _spec.loader.exec_module(track_cli)
 
 FRAMES = 12
 FAST = "candidates: 16\nroot_candidates: 16\nbeam: 2\ntemplate_pixels: 64\neval_pixels: 32\n"
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One torch thread: the tracker's many small operations run faster so on a shared,
+    busy 2-core machine (4x here) than split over threads; restored afterwards."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="session")
@@ -142,7 +153,6 @@ BAD = ["missing video", "unreadable video", "empty video", "folder without image
 @pytest.mark.parametrize("case", BAD)
 def test_bad_input_is_one_line_status_2_and_writes_nothing(clip, tmp_path, capsys, case):
     if case == "--device cuda without a GPU":
-        import torch
         if torch.cuda.is_available():
             pytest.skip("a GPU is here")
     bad = _bad_inputs(clip, tmp_path)[case]

@@ -1,0 +1,143 @@
+"""The Tracker used as a library: it recovers a synthetic sequence, is deterministic for a
+seed, takes numpy or tensor frames, and runs the same code on any device.
+
+The sequence (tools/synth.py's Python API) is the shipped CMU jumps clip at half speed, 320x240,
+30 frames, no motion in depth, 2 rest frames so that the body moves from frame 3 on. Holding
+the first frame's joints still is about 11 px off on average; a working tracker is well below.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from torchtrack.annotation import load_init, parse_init
+from torchtrack.config import TrackerConfig
+from torchtrack.results import read_results
+from torchtrack.skeleton import JOINTS, SEGMENTS
+from torchtrack.synth import DEMO_BVH, SynthOptions, render_sequence
+from torchtrack.tracker import TrackState, build_tracker, focal_from_annotation
+from torchtrack.video import VideoReader
+
+# Fewer candidates than the defaults, for speed on CPU; enough to follow this clip.
+RECOVERY = TrackerConfig(candidates=128, root_candidates=128, beam=3)
+TINY = TrackerConfig(candidates=16, root_candidates=16, beam=2, template_pixels=64,
+                     eval_pixels=32)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One torch thread: the tracker's many small operations run faster so on a shared,
+    busy 2-core machine (4x here) than split over threads; restored afterwards."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def sequence(tmp_path_factory) -> dict:
+    seq = tmp_path_factory.mktemp("tracker") / "seq"
+    render_sequence(DEMO_BVH, seq, SynthOptions(size=(320, 240), length=30, rest_frames=2,
+                                                blend_frames=6, speed=0.5,
+                                                keep_depth_motion=False), progress=False)
+    reader = VideoReader(seq / "video.mp4")
+    frames = [img for _, img in reader.frames()]
+    return {"frames": frames, "ann": load_init(seq / "INIT.json", reader.size),
+            "gt": read_results(seq / "gt"), "size": reader.size}
+
+
+def run(config: TrackerConfig, seq: dict, frames: int | None = None, device="cpu",
+        as_tensor: bool = False) -> dict:
+    """Track the first ``frames`` frames; the output rows stacked: ``joints2d (F, J, 2)`` ..."""
+    tracker = build_tracker(config)
+    focal, _ = focal_from_annotation(seq["ann"], seq["size"], config)
+    clip = seq["frames"][:frames]
+    if as_tensor:
+        clip = [torch.from_numpy(f) for f in clip]
+    model, state = tracker.initialise(clip[0], seq["ann"], focal, device=device)
+    rows = [tracker.outputs(model, state)]
+    for frame in clip[1:]:
+        state = tracker.step(model, state, frame)
+        rows.append(tracker.outputs(model, state))
+    out = {k: np.stack([r[i] for r in rows]) for i, k in
+           enumerate(("joints2d", "joints3d", "angles", "scores"))}
+    out["state"] = state
+    return out
+
+
+def test_recovers_the_2d_pose_of_a_synthetic_sequence(sequence, device):
+    out = run(RECOVERY, sequence, device=device)
+    gt = sequence["gt"].joints2d                                           # (F, J, 2)
+    err = np.linalg.norm(out["joints2d"] - gt, axis=-1)                    # (F, J)
+    still = np.linalg.norm(gt[:1] - gt, axis=-1)
+    assert np.isfinite(err).all()
+    assert err.mean() < 8.0, f"mean 2D error {err.mean():.1f} px"
+    assert err.mean() < 0.75 * still.mean(), \
+        f"mean 2D error {err.mean():.1f} px, holding frame 0 still: {still.mean():.1f} px"
+    # Once the subject moves, the torso (large, placed first) follows closely.
+    torso = [JOINTS.index(j) for j in ("pelvis", "spine", "neck", "head")]
+    assert err[10:, torso].mean() < 0.5 * still[10:, torso].mean() + 2.0
+    # 3D: the pelvis stays at the ground truth's depth (no motion in depth here).
+    z_gt = sequence["gt"].joints3d[:, 0, 2]
+    assert np.abs(out["joints3d"][:, 0, 2] - z_gt).max() < 0.1 * z_gt.mean()
+
+
+def test_outputs_have_the_interface_shapes_and_units(sequence, device):
+    out = run(TINY, sequence, frames=4, device=device)
+    assert out["joints2d"].shape == (4, len(JOINTS), 2)
+    assert out["joints3d"].shape == (4, len(JOINTS), 3)
+    assert out["angles"].shape == (4, len(SEGMENTS), 3)
+    assert out["scores"].shape == (4, len(JOINTS))
+    assert all(v.dtype == np.float64 for k, v in out.items() if k != "state")
+    assert ((out["scores"] >= 0) & (out["scores"] <= 1)).all()
+    # The annotated frame is given back as annotated; angles are degrees.
+    np.testing.assert_allclose(out["joints2d"][0], sequence["ann"].joints_uv, atol=1e-3)
+    assert np.abs(out["angles"]).max() <= 180.0 + 1e-6
+    state = out["state"]
+    assert isinstance(state, TrackState) and state.frame == 3
+    assert state.uv.device.type == torch.device(device).type
+
+
+def test_same_seed_same_output_and_other_seed_differs(sequence):
+    a = run(TINY, sequence, frames=6)
+    b = run(TINY, sequence, frames=6)
+    c = run(TINY.replace(seed=1), sequence, frames=6)
+    for k in ("joints2d", "joints3d", "angles", "scores"):
+        np.testing.assert_array_equal(a[k], b[k])
+    assert not np.array_equal(a["joints2d"], c["joints2d"])
+
+
+def test_numpy_and_tensor_frames_give_the_same_track(sequence):
+    a = run(TINY, sequence, frames=4)
+    b = run(TINY, sequence, frames=4, as_tensor=True)
+    for k in ("joints2d", "joints3d", "angles", "scores"):
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_used_from_a_dict_without_files(sequence):
+    """The README's few lines: an annotation dict and frames in memory, no CLI, no files."""
+    joints = {n: [float(u), float(v)] for n, (u, v) in zip(JOINTS, sequence["ann"].joints_uv)}
+    ann = parse_init({"frame": 0, "joints": joints, "focal_px": sequence["ann"].focal_px},
+                     sequence["size"])
+    tracker = build_tracker(TINY)
+    model, state = tracker.initialise(sequence["frames"][0], ann, ann.focal_px)
+    state = tracker.step(model, state, sequence["frames"][1])
+    joints2d, joints3d, angles, scores = tracker.outputs(model, state)
+    assert joints2d.shape == (16, 2) and np.isfinite(joints3d).all()
+    assert np.linalg.norm(joints2d - sequence["gt"].joints2d[1], axis=-1).mean() < 10.0
+
+
+def test_restore_continues_from_written_rows(sequence):
+    """``restore`` (``--resume``) rebuilds the state of the last row: same joints, frame."""
+    first = run(TINY, sequence, frames=5)
+    tracker = build_tracker(TINY)
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], TINY)
+    model, state = tracker.initialise(sequence["frames"][0], sequence["ann"], focal)
+    rows = {k: first[k] for k in ("joints2d", "joints3d", "angles", "scores")}
+    state = tracker.restore(model, state, rows)
+    assert state.frame == 4
+    np.testing.assert_allclose(state.uv.numpy(), first["joints2d"][-1], atol=1e-4)
+    np.testing.assert_allclose(state.cam.numpy(), first["joints3d"][-1], atol=1e-3)
+    state = tracker.step(model, state, sequence["frames"][5])
+    assert state.frame == 5 and torch.isfinite(state.uv).all()
