@@ -3,7 +3,7 @@
 
 candidates: 512              # 2D candidate positions per joint and frame
 root_candidates: 256         # candidates for the pelvis (translation and scale)
-beam: 6                      # parent hypotheses kept per limb chain (elbow->wrist, knee->ankle)
+beam: 2                      # hypotheses kept per level of a limb chain (shoulder->elbow->wrist)
 template_pixels: 384         # cardboard pixels stored per segment
 eval_pixels: 160             # of them, scored per candidate (a fixed random subset)
 fov_deg: 60.0                # horizontal field of view assumed without focal_px / calibration

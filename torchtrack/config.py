@@ -27,7 +27,7 @@ class TrackerConfig:
     """
     candidates: int = 512           # 2D candidate positions per joint and frame
     root_candidates: int = 256      # candidates for the pelvis (translation and scale)
-    beam: int = 6                   # parent hypotheses kept per limb chain (elbow->wrist, knee->ankle)
+    beam: int = 2                   # hypotheses kept per level of a limb chain (shoulder->elbow->wrist)
     template_pixels: int = 384      # cardboard pixels stored per segment
     eval_pixels: int = 160          # of them, scored per candidate (a fixed random subset)
     fov_deg: float = 60.0           # horizontal field of view assumed without focal_px / calibration

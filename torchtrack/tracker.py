@@ -27,7 +27,7 @@ Everything per frame lives in :class:`TrackState`; what is fixed for a video liv
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import torch
@@ -47,9 +47,9 @@ J = len(JOINTS)
 _IDX = JOINT_INDEX
 
 # Placement order: large, reliable parts first; limbs as parent -> child chains.
-TORSO_ORDER = ("spine", "neck", "head", "r_shoulder", "l_shoulder", "r_hip", "l_hip")
-CHAINS = (("r_elbow", "r_wrist"), ("l_elbow", "l_wrist"), ("r_knee", "r_ankle"),
-          ("l_knee", "l_ankle"))
+TORSO_ORDER = ("spine", "neck", "head")
+CHAINS = (("r_shoulder", "r_elbow", "r_wrist"), ("l_shoulder", "l_elbow", "l_wrist"),
+          ("r_hip", "r_knee", "r_ankle"), ("l_hip", "l_knee", "l_ankle"))
 # Angular search spread (radians) of each segment's bone direction between frames.
 _SIGMA_THETA = {"spine": 0.06, "neck": 0.05, "head": 0.08, "r_shoulder": 0.05,
                 "l_shoulder": 0.05, "r_hip": 0.05, "l_hip": 0.05}
@@ -58,6 +58,7 @@ _SIGMA_THETA_LIMB = 0.22
 _STIFF = {"neck", "r_shoulder", "l_shoulder", "r_hip", "l_hip"}
 _OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only this much nearer
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
+_BG_EVERY = 3           # frames between background-model updates
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,16 @@ class _Placed:
     angles: torch.Tensor    # (M, 3)
     total: torch.Tensor     # (M,) score used for ranking
     match: torch.Tensor     # (M,) appearance match in [0, 1]
+    theta: torch.Tensor     # (M,) bone direction on the image, radians
+    ratio: torch.Tensor     # (M,) image length over the bone's unforeshortened length
+
+    def pick(self, index: torch.Tensor) -> "_Placed":
+        return _Placed(*(getattr(self, f.name)[index] for f in fields(self)))
+
+    @staticmethod
+    def cat(a: "_Placed", b: "_Placed") -> "_Placed":
+        return _Placed(*(torch.cat([getattr(a, f.name), getattr(b, f.name)])
+                         for f in fields(a)))
 
 
 def focal_from_annotation(ann: Annotation, image_size: tuple[int, int], config: TrackerConfig,
@@ -313,16 +324,21 @@ class Tracker(nn.Module):
         scores = state.scores.clone()
 
         self._track_root(model, state, maps, uv, cam, rot, scores)
+        n_coarse, n_fine = self._split(self.config.candidates)
         for name in TORSO_ORDER:
             j = _IDX[name]
-            placed = self._candidates(model, state, maps, j, uv[PARENTS[j]][None],
-                                      cam[PARENTS[j]][None], rot[PARENTS[j]][None],
-                                      self.config.candidates)
-            best = int(torch.argmax(placed.total))
-            self._commit(model, maps, j, placed, best, uv, cam, rot, angles, scores)
-        for upper, lower in CHAINS:
-            self._track_chain(model, state, maps, _IDX[upper], _IDX[lower], uv, cam, rot,
-                              angles, scores)
+            i = PARENTS[j]
+            parent = (uv[i][None], cam[i][None], rot[i][None])
+            placed = self._candidates(model, state, maps, j, *parent, n_coarse)
+            best = placed.pick(torch.argmax(placed.total)[None])
+            fine = self._candidates(model, state, maps, j, *parent, n_fine,
+                                    around=(best.theta, best.ratio))
+            placed = _Placed.cat(best, fine)
+            self._commit(model, maps, j, placed, int(torch.argmax(placed.total)), uv, cam, rot,
+                         angles, scores)
+        for right, left in ((CHAINS[0], CHAINS[1]), (CHAINS[2], CHAINS[3])):
+            self._track_pair(model, state, maps, tuple(_IDX[n] for n in right),
+                             tuple(_IDX[n] for n in left), uv, cam, rot, angles, scores)
 
         vel = uv - state.uv
         weak = torch.where(scores < 0.45, state.weak + 1, torch.zeros_like(state.weak))
@@ -380,13 +396,16 @@ class Tracker(nn.Module):
 
     def _candidates(self, model: TrackModel, state: TrackState, maps: FrameMaps, j: int,
                     parent_uv: torch.Tensor, parent_cam: torch.Tensor, parent_rot: torch.Tensor,
-                    n: int, parent_index: torch.Tensor | None = None) -> _Placed:
+                    n: int, around: tuple[torch.Tensor, torch.Tensor] | None = None,
+                    spread: float = 0.3) -> _Placed:
         """Draw, lift (both depth roots), pose (IK) and score candidates of joint ``j``.
 
         Args:
             parent_uv, parent_cam, parent_rot: ``(B, 2)``, ``(B, 3)``, ``(B, 3, 3)``: ``B``
                 hypotheses of the parent joint (1 outside a beam).
             n: 2D candidates per parent hypothesis.
+            around: ``(theta, ratio)`` each ``(B,)``: refine around these instead (a fine
+                pass after a coarse one), with ``spread`` times the usual search spread.
 
         Returns:
             :class:`_Placed` with ``M = B * 2n`` candidates ordered ``(B, root, n)``.
@@ -437,6 +456,10 @@ class Tracker(nn.Module):
         theta = torch.where(is_wide, wide_t, theta)
         ratio = torch.where(is_wide, wide_r, ratio).clamp(0.05, 1.0)
         theta[:, 0], ratio[:, 0] = theta0, r_pred                            # the prediction itself
+        if around is not None:
+            theta = around[0][:, None] + spread * sig_t * z1
+            ratio = (around[1][:, None] + spread * sig_r * z2).clamp(0.05, 1.0)
+            theta[:, 0], ratio[:, 0] = around
         cand_uv = _polar(parent_uv[:, None, :], theta, ratio * max_px[:, None])   # (B, n, 2)
 
         # Both roots of eq. 3 -> (B, 2, n).
@@ -471,26 +494,97 @@ class Tracker(nn.Module):
         if name in _STIFF:
             da = ((ang.reshape(m, 3) - state.angles[seg]) / 0.12) ** 2
             total = total - 0.1 * cfg.torso_stiffness * _bounded(da.sum(-1))
+        theta_f = theta[:, None].expand(b, 2, n).reshape(m)
         return _Placed(uv_flat, cam_j.reshape(m, 3), r_glob.reshape(m, 3, 3), ang.reshape(m, 3),
-                       total, match)
+                       total, match, theta_f, ratio_f)
 
-    def _track_chain(self, model, state, maps, j1: int, j2: int, uv, cam, rot, angles,
-                     scores) -> None:
-        """A limb chain with a beam: the pair (upper, lower) that scores best together."""
+    @staticmethod
+    def _split(n: int) -> tuple[int, int]:
+        """Candidates of the coarse pass and of the fine pass around its best."""
+        fine = max(4, int(round(0.35 * n)))
+        return max(4, n - fine), fine
+
+    def _track_chain(self, model, state, maps, chain: tuple[int, ...], uv, cam, rot, angles,
+                     scores) -> torch.Tensor:
+        """A limb chain by beam search: the joints' poses that score best together.
+
+        Each level keeps ``beam`` hypotheses (with back-pointers); every hypothesis gets an
+        equal share of the level's candidates. After the best path is chosen, each joint is
+        refined in turn around its choice, its parent fixed. Returns the chain's summed score.
+        """
         cfg = self.config
-        i = PARENTS[j1]
-        upper = self._candidates(model, state, maps, j1, uv[i][None], cam[i][None],
-                                 rot[i][None], cfg.candidates)
-        beam = min(cfg.beam, upper.total.numel())
-        top = torch.topk(upper.total, beam).indices                          # (B,)
-        n2 = max(8, cfg.candidates // beam)
-        lower = self._candidates(model, state, maps, j2, upper.uv[top], upper.cam[top],
-                                 upper.rot[top], n2)
-        per = lower.total.numel() // beam
-        pair = upper.total[top].repeat_interleave(per) + lower.total         # (B * per,)
-        best = int(torch.argmax(pair))
-        self._commit(model, maps, j1, upper, int(top[best // per]), uv, cam, rot, angles, scores)
-        self._commit(model, maps, j2, lower, best, uv, cam, rot, angles, scores)
+        n_coarse, n_fine = self._split(cfg.candidates)
+        i = PARENTS[chain[0]]
+        chain_total = uv.new_zeros(())
+        hyp = _Placed(uv[i][None], cam[i][None], rot[i][None], angles.new_zeros(1, 3),
+                      uv.new_zeros(1), uv.new_zeros(1), uv.new_zeros(1), uv.new_zeros(1))
+        acc = uv.new_zeros(1)                       # (B,) summed score of each hypothesis
+        levels, tops, backs = [], [], []
+        for depth, j in enumerate(chain):
+            b = acc.shape[0]
+            placed = self._candidates(model, state, maps, j, hyp.uv, hyp.cam, hyp.rot,
+                                      max(8, n_coarse // b))
+            per = placed.total.shape[0] // b
+            total = acc.repeat_interleave(per) + placed.total                # (B * per,)
+            keep = 1 if depth == len(chain) - 1 else min(cfg.beam, total.shape[0])
+            top = torch.topk(total, keep).indices
+            levels.append(placed)
+            tops.append(top)
+            backs.append(top // per)                # each kept one's parent hypothesis
+            hyp, acc = placed.pick(top), total[top]
+        # Back-track the best path from the single survivor of the last level.
+        chosen = [None] * len(chain)
+        k = torch.zeros(1, dtype=torch.long, device=uv.device)
+        for depth in range(len(chain) - 1, -1, -1):
+            chosen[depth] = levels[depth].pick(tops[depth][k])
+            k = backs[depth][k]
+        for depth, j in enumerate(chain):
+            p = PARENTS[j]
+            best = chosen[depth]
+            if depth > 0:
+                # Re-express the choice about the (refined) parent, then refine.
+                d = best.uv - uv[p]
+                around = (torch.atan2(d[:, 1], d[:, 0]), best.ratio)
+            else:
+                around = (best.theta, best.ratio)
+            fine = self._candidates(model, state, maps, j, uv[p][None], cam[p][None],
+                                    rot[p][None], n_fine, around=around)
+            placed = fine if depth > 0 else _Placed.cat(best, fine)
+            k = int(torch.argmax(placed.total))
+            chain_total = chain_total + placed.total[k]
+            self._commit(model, maps, j, placed, k, uv, cam, rot, angles, scores)
+        return chain_total
+
+    def _track_pair(self, model, state, maps, right: tuple[int, ...], left: tuple[int, ...],
+                    uv, cam, rot, angles, scores) -> None:
+        """Both arms (or legs): each placed without seeing the other, then, where the two
+        claim the same pixels (limbs of one colour swapping or collapsing onto one another),
+        the better of "keep the right, re-place the left on its claims" and the converse."""
+        pose = (uv, cam, rot, angles, scores)
+        base = maps.depth.clone()
+        t_r = self._track_chain(model, state, maps, right, *pose)
+        after_r = maps.depth.clone()
+        pose_r = [t.clone() for t in pose]
+        maps.depth.copy_(base)
+        t_l = self._track_chain(model, state, maps, left, *pose)
+        only_r, only_l = after_r < base, maps.depth < base
+        overlap = float((only_r & only_l).sum())
+        if overlap <= 0.2 * max(1.0, float(torch.minimum(only_r.sum(), only_l.sum()))):
+            torch.minimum(maps.depth, after_r, out=maps.depth)
+            return
+        # Option A: keep the left, re-place the right where the left is not.
+        t_a = t_l + self._track_chain(model, state, maps, right, *pose)
+        pose_a = [t.clone() for t in pose]
+        depth_a = maps.depth.clone()
+        # Option B: keep the right, re-place the left where the right is not.
+        for t, saved in zip(pose, pose_r):
+            t.copy_(saved)
+        maps.depth.copy_(after_r)
+        t_b = t_r + self._track_chain(model, state, maps, left, *pose)
+        if float(t_a) > float(t_b):
+            for t, saved in zip(pose, pose_a):
+                t.copy_(saved)
+            maps.depth.copy_(depth_a)
 
     def _commit(self, model, maps, j: int, placed: _Placed, best: int, uv, cam, rot, angles,
                 scores) -> None:
@@ -527,12 +621,18 @@ class Tracker(nn.Module):
 
     def _update_background(self, state: TrackState, maps: FrameMaps,
                            img: torch.Tensor) -> TrackState:
-        """Blend the frame into the background where the tracked body is not."""
-        width, height = state.background.shape[1], state.background.shape[0]
+        """Blend the frame into the background where the tracked body is not.
+
+        Every ``_BG_EVERY`` frames (a background changes slowly); the body mask is the placed
+        segments' depth map, dilated at a quarter of the resolution (cheap, and generous).
+        """
+        if state.frame % _BG_EVERY:
+            return state
+        height, width = state.background.shape[:2]
         placed = torch.isfinite(maps.depth.view(height + 2, width + 2)[1:-1, 1:-1])
-        body = _dilate(placed, 15)
+        body = _dilate_coarse(placed, 4, 5)
         free = ~body
-        alpha = 0.05
+        alpha = 0.15
         first = free & ~state.bg_known
         bg = torch.where(free[..., None], (1 - alpha) * state.background + alpha * img.float(),
                          state.background)
@@ -560,6 +660,16 @@ def _mask_from_points(uv: torch.Tensor, height: int, width: int) -> torch.Tensor
     mask = torch.zeros(height * width, dtype=torch.bool, device=uv.device)
     mask[pix[ok, 1] * width + pix[ok, 0]] = True
     return mask.view(height, width)
+
+
+def _dilate_coarse(mask: torch.Tensor, factor: int, size: int) -> torch.Tensor:
+    """Dilation by about ``factor * size`` pixels, computed on a ``factor``-times smaller grid."""
+    height, width = mask.shape
+    x = mask[None, None].float()
+    small = nn.functional.max_pool2d(x, factor, stride=factor, ceil_mode=True)
+    small = nn.functional.max_pool2d(small, size, stride=1, padding=size // 2)
+    big = small[0, 0].repeat_interleave(factor, 0).repeat_interleave(factor, 1)
+    return big[:height, :width] > 0
 
 
 def _dilate(mask: torch.Tensor, size: int) -> torch.Tensor:

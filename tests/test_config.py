@@ -1,0 +1,42 @@
+from pathlib import Path
+
+import pytest
+import yaml
+
+from torchtrack.config import TrackerConfig, load_config
+from torchtrack.errors import UserError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_default_yaml_restates_the_defaults():
+    data = yaml.safe_load((ROOT / "configs" / "default.yaml").read_text())
+    assert data == TrackerConfig().to_dict()
+    assert load_config(ROOT / "configs" / "default.yaml") == TrackerConfig()
+
+
+def test_overrides_and_file(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("candidates: 64\nw_hist: 2\n")
+    cfg = load_config(path, candidates=None, beam=3)
+    assert (cfg.candidates, cfg.w_hist, cfg.beam) == (64, 2.0, 3)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("candidatez: 5\n", "did you mean 'candidates'"),
+    ("candidates: many\n", "candidates must be int"),
+    ("candidates: 0\n", "at least 1"),
+    ("eval_pixels: 999\n", "cannot exceed"),
+    ("[1, 2\n", "not valid YAML"),
+])
+def test_bad_config_is_one_line_user_error(tmp_path, text, message):
+    path = tmp_path / "c.yaml"
+    path.write_text(text)
+    with pytest.raises(UserError, match=message) as info:
+        load_config(path)
+    assert "\n" not in str(info.value)
+
+
+def test_missing_config_file(tmp_path):
+    with pytest.raises(UserError, match="not found"):
+        load_config(tmp_path / "nope.yaml")
