@@ -1,0 +1,150 @@
+#!/usr/bin/env python
+"""Frames per second of the whole tracker, and where each frame's time goes.
+
+    python tools/bench_track.py [--seq SEQ] [--frames 30] [--device cuda]
+
+Tracks a 640x480 synthetic sequence (rendered on the fly with :mod:`torchtrack.synth` from the
+shipped CMU clip, or the sequence folder ``--seq``) with ``Tracker.step`` + ``outputs`` per
+frame, as ``tools/track.py`` does, at the default settings and at 1024 candidates per joint.
+Frames are decoded beforehand (decoding is not the tracker's time); the first tracked frame
+is a warm-up and is not timed. Then one more pass at the default settings runs under cProfile
+and prints the milliseconds per frame of the tracker's own functions (cumulative, so nested
+rows overlap) and of the operations that cost the most (self time). The profiler slows Python
+down, so its figures are shares, not speeds; the fps figures come from the unprofiled passes.
+On a GPU, ``outputs`` copies each frame's result to the host, so every timed frame is
+complete. The last line reads ``fps <default> default, <f1024> at 1024 candidates``.
+"""
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from torchtrack.errors import UserError  # noqa: E402
+
+PACKAGE = str(Path(__file__).resolve().parents[1] / "torchtrack")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="bench_track.py", description=__doc__.splitlines()[0])
+    p.add_argument("--seq", help="a sequence folder (video.mp4, INIT.json) instead of rendering")
+    p.add_argument("--frames", type=int, default=30, help="timed frames per setting (30)")
+    p.add_argument("--device", default="cpu", help="cpu (default), cuda or cuda:N")
+    p.add_argument("--config", help="YAML settings instead of the defaults")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--no-profile", action="store_true", help="skip the cProfile pass")
+    p.add_argument("--top", type=int, default=14, help="rows of each profile table (14)")
+    return p.parse_args(argv)
+
+
+def load_sequence(seq: Path | None, frames: int, workdir: Path):
+    """``(frames_bgr list, Annotation, image size)``: ``frames + 1`` frames from the annotation."""
+    from torchtrack.annotation import load_init
+    from torchtrack.synth import DEMO_BVH, SynthOptions, render_sequence
+    from torchtrack.video import VideoReader
+
+    if seq is None:
+        seq = workdir / "seq"
+        print(f"rendering {frames + 1} frames, 640x480 ...", file=sys.stderr)
+        render_sequence(DEMO_BVH, seq, SynthOptions(size=(640, 480), length=max(frames + 1, 16),
+                                                    rest_frames=5, blend_frames=10,
+                                                    keep_depth_motion=False), progress=False)
+    reader = VideoReader(seq / "video.mp4")
+    ann = load_init(seq / "INIT.json", reader.size)
+    clip = [img for _, img in reader.frames(ann.frame, ann.frame + frames + 1)]
+    if len(clip) < 3:
+        raise UserError(f"{seq} has too few frames after the annotated one")
+    return clip, ann, reader.size
+
+
+def track_pass(config, clip, ann, size, device, profile: cProfile.Profile | None = None):
+    """Track ``clip`` once; returns ``(fps over frames 2.., seconds per timed frame)``."""
+    from torchtrack.tracker import build_tracker, focal_from_annotation
+
+    focal, _ = focal_from_annotation(ann, size, config)
+    tracker = build_tracker(config)
+    model, state = tracker.initialise(clip[0], ann, focal, device=device)
+    state = tracker.step(model, state, clip[1])                  # warm-up, not timed
+    tracker.outputs(model, state)
+    if profile is not None:
+        profile.enable()
+    t0 = time.perf_counter()
+    for frame in clip[2:]:
+        state = tracker.step(model, state, frame)
+        tracker.outputs(model, state)                             # a host copy: a sync on GPU
+    elapsed = time.perf_counter() - t0
+    if profile is not None:
+        profile.disable()
+    n = len(clip) - 2
+    return n / elapsed, elapsed / n
+
+
+def print_profile(profile: cProfile.Profile, frames: int, top: int) -> None:
+    """The tracker's functions by cumulative time, then all functions by self time."""
+    stats = pstats.Stats(profile).stats           # (file, line, name) -> (cc, nc, tt, ct, callers)
+    total = sum(tt for _, _, tt, _, _ in stats.values())
+
+    def name(key):
+        file, line, func = key
+        if file.startswith(PACKAGE):
+            return f"torchtrack/{Path(file).relative_to(PACKAGE)}:{func}"
+        return func if file == "~" else f"{Path(file).name}:{func}"
+
+    def table(title, rows, col):
+        print(f"\n{title} (ms per frame, profiled; {1e3 * total / frames:.0f} ms in all)")
+        for key, v in rows[:top]:
+            calls = v[1] / frames
+            print(f"  {1e3 * v[col] / frames:8.2f}  {100 * v[col] / total:5.1f}%  "
+                  f"{calls:7.1f} calls  {name(key)}")
+
+    own = sorted(((k, v) for k, v in stats.items() if k[0].startswith(PACKAGE)),
+                 key=lambda kv: -kv[1][3])
+    table("torchtrack functions, cumulative", own, 3)
+    table("all functions, self time", sorted(stats.items(), key=lambda kv: -kv[1][2]), 2)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        import torch
+
+        from torchtrack.config import load_config
+        from torchtrack.run import resolve_device
+
+        if args.frames < 2:
+            raise UserError(f"--frames must be at least 2, got {args.frames}")
+        if args.threads is not None:
+            torch.set_num_threads(args.threads)
+        base = load_config(args.config, device=args.device)
+        device = resolve_device(base.device)
+        with tempfile.TemporaryDirectory() as tmp:
+            clip, ann, size = load_sequence(Path(args.seq) if args.seq else None,
+                                            args.frames, Path(tmp))
+        print(f"{len(clip) - 2} timed frames {size[0]}x{size[1]} on {device}"
+              + (f", {torch.get_num_threads()} CPU threads" if device.type == "cpu" else
+                 f" ({torch.cuda.get_device_name(device)})"))
+        results = {}
+        for label, config in (("default", base), ("1024", base.replace(candidates=1024))):
+            fps, spf = track_pass(config, clip, ann, size, device)
+            results[label] = fps
+            print(f"{config.candidates:5d} candidates, {config.root_candidates} root candidates,"
+                  f" beam {config.beam}: {fps:6.2f} fps ({1e3 * spf:.1f} ms per frame)")
+        if not args.no_profile:
+            profile = cProfile.Profile()
+            track_pass(base, clip, ann, size, device, profile)
+            print_profile(profile, len(clip) - 2, args.top)
+    except UserError as e:
+        print(f"bench_track.py: error: {e}", file=sys.stderr)
+        return 2
+    print(f"fps {results['default']:.2f} default, {results['1024']:.2f} at 1024 candidates")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
