@@ -43,6 +43,7 @@ class TrackerConfig:
     smooth: int = 0                 # centred moving-average window applied to the output (0: off)
     seed: int = 0
     device: str = "cpu"
+    threads: int = 0                # CPU threads scoring candidates (0: one per core, up to 4)
 
     def replace(self, **changes) -> "TrackerConfig":
         return dataclasses.replace(self, **changes)
@@ -85,6 +86,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
                         f"({cfg.template_pixels})")
     if not 1.0 < cfg.fov_deg < 170.0:
         raise UserError(f"{source}: fov_deg must be between 1 and 170 degrees")
+    if cfg.threads < 0:
+        raise UserError(f"{source}: threads must be 0 (one per core) or more")
     if cfg.smooth < 0:
         raise UserError(f"{source}: smooth must be 0 (off) or a window length")
 

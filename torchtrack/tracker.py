@@ -27,6 +27,8 @@ Everything per frame lives in :class:`TrackState`; what is fixed for a video liv
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
@@ -186,12 +188,16 @@ class Tracker(nn.Module):
         config: the settings.
         skeleton: :class:`SkeletonFK` (FK/IK of the Euler chain).
         histogram: :class:`HistogramBhattacharyya` (colour bins of each frame).
+        executor: threads that score tiles of candidates concurrently on the CPU (see
+            :func:`torchtrack.cardboard.score_poses`), or None.
     """
 
     def __init__(self, config: TrackerConfig, skeleton: SkeletonFK | None = None,
-                 histogram: HistogramBhattacharyya | None = None):
+                 histogram: HistogramBhattacharyya | None = None,
+                 executor: Executor | None = None):
         super().__init__()
         self.config = config
+        self.executor = executor
         self.skeleton = skeleton if skeleton is not None else SkeletonFK()
         self.histogram = histogram if histogram is not None else HistogramBhattacharyya()
         self.register_buffer("rest_axis", torch.tensor(REST_AXIS), persistent=False)
@@ -388,7 +394,8 @@ class Tracker(nn.Module):
         """The appearance match in ``[0, 1]`` of ``M`` poses of one rectangle: ``(M,)``."""
         cfg = self.config
         tpl = model.renderer.template(rect, model.subsets[rect] if subset else None)
-        sc = score_poses(maps, tpl, rotation, origin, model.focal_px, model.principal_px)
+        sc = score_poses(maps, tpl, rotation, origin, model.focal_px, model.principal_px,
+                         executor=self.executor if rotation.device.type == "cpu" else None)
         wsum = cfg.w_hist + cfg.w_layout + cfg.w_foreground
         app = (cfg.w_hist * sc.bhattacharyya + cfg.w_layout * sc.agreement
                + cfg.w_foreground * sc.foreground) / wsum
@@ -698,5 +705,17 @@ def _splat_into(maps: FrameMaps, uv: torch.Tensor, values: torch.Tensor, radius:
 
 
 def build_tracker(config: TrackerConfig | None = None) -> Tracker:
-    """The default tracker for ``config`` (the config builder of STYLE.md's habit 7)."""
-    return Tracker(config or TrackerConfig(), SkeletonFK(), HistogramBhattacharyya())
+    """The default tracker for ``config`` (the config builder of STYLE.md's habit 7).
+
+    With ``config.threads`` above 1 on the CPU, candidates are scored by a pool of that many
+    threads and torch's own intra-op threads are set to 1: on small batches (hundreds of
+    candidates) torch's threads cost more in barriers than they gain, and stall badly on a
+    machine shared with other jobs.
+    """
+    config = config or TrackerConfig()
+    threads = config.threads or min(4, os.cpu_count() or 1)
+    executor = None
+    if threads > 1 and config.device == "cpu":
+        torch.set_num_threads(1)
+        executor = ThreadPoolExecutor(threads, thread_name_prefix="torchtrack-score")
+    return Tracker(config, SkeletonFK(), HistogramBhattacharyya(), executor)
