@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from torchtrack.results import ResultsWriter
+from torchtrack.results import ResultsWriter, read_results
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
@@ -56,29 +56,39 @@ def test_scores_a_shifted_result_and_writes_json_and_plot(seq, tmp_path, capsys)
     assert json.loads(out.read_text())["mpjpe_mm"] == 0
 
 
-@pytest.mark.parametrize("which", ["gt", "results"])
-def test_missing_folder_exits_2_with_one_line(seq, tmp_path, which):
+def test_missing_folder_exits_2_with_one_line(seq, tmp_path):
     folder, j2, _ = seq
-    write_results(tmp_path / "pred", j2)
-    args = [str(folder), str(tmp_path / "pred")]
-    args[0 if which == "gt" else 1] = str(tmp_path / "nowhere")
-    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "evaluate.py"), *args],
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "evaluate.py"),
+                           str(tmp_path / "nowhere"), str(folder / "gt")],
                           capture_output=True, text=True)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "nowhere" in lines[0] and "Traceback" not in proc.stderr
 
 
-def make_suite(root, names=("walk", "stand"), F=8):
+def test_missing_or_wrong_results_folder_exits_2(seq, tmp_path, capsys):
+    folder, _, _ = seq
+    assert evaluate_cli.main([str(folder), str(tmp_path / "nowhere")]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert evaluate_cli.main([str(folder), str(tmp_path / "empty")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "joints2d.csv" in err[0]
+
+
+def make_suite(root, names=("walk", "stand"), F=8, video=True):
     """A suite of stick-figure clips in the SEQ layout of docs/CONTRACTS.md."""
     from torchtrack.skeleton import JOINTS
     from torchtrack.video import VideoWriter
     for k, name in enumerate(names):
         frames, joints, _ = stick_figure(F=F, seed=k)
         seq = root / name
-        with VideoWriter(seq / "video.mp4", 30, (frames.shape[2], frames.shape[1])) as w:
-            for f in frames:
-                w.write(f)
+        if video:
+            with VideoWriter(seq / "video.mp4", 30, (frames.shape[2], frames.shape[1])) as w:
+                for f in frames:
+                    w.write(f)
+        else:
+            seq.mkdir(parents=True)
         (seq / "INIT.json").write_text(json.dumps(
             {"frame": 0, "joints": {n: joints[0, j].tolist() for j, n in enumerate(JOINTS)}}))
         write_results(seq / "gt", joints, np.zeros((F, 16, 3)) + np.arange(16)[:, None] * 0.1)
@@ -87,6 +97,7 @@ def make_suite(root, names=("walk", "stand"), F=8):
     return root
 
 
+@pytest.mark.slow
 def test_run_suite_runs_the_2d_baseline_and_writes_the_table(tmp_path, capsys):
     suite = make_suite(tmp_path / "suite")
     out = tmp_path / "runs"
@@ -121,11 +132,33 @@ def test_run_suite_bad_input_exits_2(tmp_path, capsys):
     assert "jump" in capsys.readouterr().err
 
 
+def test_run_suite_scores_existing_results_into_a_table(tmp_path, capsys):
+    suite = make_suite(tmp_path / "suite", F=6, video=False)
+    out = tmp_path / "runs"
+    for k, name in enumerate(("walk", "stand")):
+        gt = read_results(suite / name / "gt")
+        write_results(out / "2d" / name, gt.joints2d + np.array([0.0, 4.0 * k]))
+    assert run_suite.main([str(suite), "--tracker", "2d", "--out", str(out),
+                           "--eval-only", "--no-plots"]) == 0
+    rows = {r["sequence"]: r["2d"] for r in json.loads((out / "table.json").read_text())["rows"]}
+    assert rows["walk"]["err2d_mean_px"] == 0 and rows["walk"]["pck"] == 1
+    assert rows["stand"]["err2d_mean_px"] == pytest.approx(4, abs=1e-4)
+    assert rows["mean of 2"]["err2d_mean_px"] == pytest.approx(2, abs=1e-4)
+    assert rows["walk"]["frames"] == 5  # the annotated frame 0 is not scored
+    assert "| mean of 2" in capsys.readouterr().out
+
+
 def test_run_suite_without_the_3d_tracker(tmp_path, capsys, monkeypatch):
-    suite = make_suite(tmp_path / "suite", names=("walk",), F=4)
+    suite = make_suite(tmp_path / "suite", names=("walk",), F=4, video=False)
     monkeypatch.setitem(run_suite.TRACKERS, "3d", tmp_path / "track.py")
     assert run_suite.main([str(suite), "--tracker", "3d", "--out", str(tmp_path / "r")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_run_suite_both_runs_2d_when_3d_is_missing(tmp_path, capsys, monkeypatch):
+    suite = make_suite(tmp_path / "suite", names=("walk",), F=4)
+    monkeypatch.setitem(run_suite.TRACKERS, "3d", tmp_path / "track.py")
     assert run_suite.main([str(suite), "--tracker", "both", "--out", str(tmp_path / "r"),
                            "--2d-args", "--particles 10"]) == 0
     captured = capsys.readouterr()

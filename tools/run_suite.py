@@ -63,6 +63,7 @@ def parse_args(argv):
     p.add_argument("--threads", type=int, default=1,
                    help="CPU threads per tracker run (OMP_NUM_THREADS; default 1: on a busy "
                         "machine more threads contend and can run 20x slower)")
+    p.add_argument("--no-plots", action="store_true", help="skip the error plots (faster)")
     p.add_argument("--eval-only", action="store_true",
                    help="score the results already in OUT instead of running the trackers")
     return p.parse_known_args(argv)
@@ -119,7 +120,7 @@ def run_tracker(kind: str, seq: Path, out: Path, extra: list[str], threads: int 
 
 
 def score(seq: Path, out: Path, run: dict, label: str, start: int | None = None,
-          end: int | None = None) -> tuple[dict, object]:
+          end: int | None = None, plot: bool = True) -> tuple[dict, object]:
     """Score a results folder on the frames the tracker was asked for: from the one after the
     annotated frame (or ``start``) to ``end`` (or the last ground-truth frame); frames it did
     not write count as lost. Returns the row cell dict and the Evaluation (or None)."""
@@ -146,7 +147,9 @@ def score(seq: Path, out: Path, run: dict, label: str, start: int | None = None,
         fps = len(pred.frames) / run["wall_s"]  # includes start-up: a lower bound
     d["fps"] = fps
     (out / "eval.json").write_text(json.dumps(d, indent=2, allow_nan=False) + "\n")
-    plot_errors({label: ev}, out / "error.png", title=f"{seq.name}: {label} 2D error per joint")
+    if plot:
+        plot_errors({label: ev}, out / "error.png",
+                    title=f"{seq.name}: {label} 2D error per joint")
     cell = {k: d.get(k) for k, _, _ in COLUMNS}
     cell.update(status=run.get("status", "ok"), message=run.get("message", ""),
                 frames=d["frames"], missing=d["missing"])
@@ -244,12 +247,12 @@ def main(argv=None) -> int:
                     if run["status"] != "ok":
                         print(f"run_suite: {t} failed on {name}: {run['message']}",
                               file=sys.stderr)
-                row[t], ev = score(seq, run_dir, run, t, args.start, args.end) \
+                row[t], ev = score(seq, run_dir, run, t, args.start, args.end, not args.no_plots) \
                     if run["status"] == "ok" or (run_dir / "joints2d.csv").exists() \
                     else ({**run}, None)
                 if ev is not None:
                     evals[t] = ev
-            if len(evals) > 1:
+            if len(evals) > 1 and not args.no_plots:
                 plot_errors(evals, out / f"error_{name}.png",
                             title=f"{name}: 2D error per joint, " + " vs ".join(evals))
             rows.append(row)
