@@ -139,6 +139,7 @@ def _bad_inputs(clip, tmp: Path) -> dict:
         "unknown config key": dict(extra=("--config", str(badkey))),
         "--device cuda without a GPU": dict(extra=("--device", "cuda")),
         "unknown option": dict(extra=("--frobnicate", "5")),
+        "--threads 0": dict(extra=("--threads", "0")),
         "--resume with no earlier run": dict(extra=("--resume",)),
     }
 
@@ -147,7 +148,8 @@ BAD = ["missing video", "unreadable video", "empty video", "folder without image
        "INIT.json not JSON", "INIT.json without joints", "INIT.json missing",
        "joint outside the frame", "bone of zero length", "arm held out sideways",
        "--start past the end", "--end before --start", "unknown config key",
-       "--device cuda without a GPU", "unknown option", "--resume with no earlier run"]
+       "--device cuda without a GPU", "unknown option", "--threads 0",
+       "--resume with no earlier run"]
 
 
 @pytest.mark.parametrize("case", BAD)
@@ -162,6 +164,18 @@ def test_bad_input_is_one_line_status_2_and_writes_nothing(clip, tmp_path, capsy
     line = error_line(capsys)
     assert status == 2, line
     assert not out.exists(), f"{case}: {sorted(p.name for p in out.iterdir())}"
+
+
+def test_undecodable_annotated_frame_is_a_user_error(clip, tmp_path, capsys):
+    images = tmp_path / "images"
+    shutil.copytree(clip["images"], images)
+    (images / "0003.png").write_bytes(b"broken")
+    init = tmp_path / "init3.json"
+    init.write_text(json.dumps(dict(clip["init_data"], frame=3)))
+    out = tmp_path / "out"
+    assert track(clip, out, video=images, init=init) == 2
+    assert "frame 3: cannot read 0003.png" in error_line(capsys)
+    assert not out.exists()
 
 
 def test_bad_input_leaves_an_earlier_run_untouched(clip, reference, tmp_path, capsys):

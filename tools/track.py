@@ -53,6 +53,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "joints2d_raw.csv, joints3d_raw.csv and angles_raw.csv. Lost values "
                         "stay empty, the first and last frames are kept. 0 or 1: off (default)")
     p.add_argument("--seed", type=int, help="random seed of the candidate sampling")
+    p.add_argument("--threads", type=int,
+                   help="torch CPU threads (default: torch's choice; 1 is often faster on a "
+                        "busy machine)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out from its last complete frame "
                         "(same options; --end may be later)")
@@ -73,9 +76,15 @@ def main(argv=None) -> int:
             raise UserError("give --init INIT.json (the first frame's joints) or --auto-init")
         if args.init is not None and args.auto_init:
             raise UserError("give either --init or --auto-init, not both")
+        if args.threads is not None and args.threads < 1:
+            raise UserError(f"--threads must be 1 or more, got {args.threads}")
+        import torch
+
         from torchtrack.config import load_config
         from torchtrack.run import track_video
 
+        if args.threads is not None:
+            torch.set_num_threads(args.threads)
         cfg = load_config(args.config, candidates=args.candidates, device=args.device,
                           smooth=args.smooth, seed=args.seed)
         summary = track_video(args.video, args.init, args.out, cfg, start=args.start,

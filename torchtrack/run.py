@@ -291,6 +291,14 @@ def _read_meta(path: Path) -> dict:
 
 # ----------------------------------------------------------------------------- the run
 
+def _read_frame(reader: VideoReader, index: int):
+    """One frame, for the checks: an undecodable one is the user's error there."""
+    try:
+        return reader.read(index)
+    except CorruptFrame as e:
+        raise UserError(f"the first frame cannot be used: {e}") from None
+
+
 def _annotation(init, reader: VideoReader, outdir: Path, auto_frame: int,
                 auto_init: bool, resume: bool) -> tuple[Annotation, dict | None, str | None]:
     """The first-frame annotation: parsed INIT.json, or detected (``auto_init``).
@@ -310,7 +318,7 @@ def _annotation(init, reader: VideoReader, outdir: Path, auto_frame: int,
         return load_init(saved, reader.size), None, str(saved)
     from .autoinit import detect_init
 
-    detected = detect_init(reader.read(auto_frame), frame=auto_frame)
+    detected = detect_init(_read_frame(reader, auto_frame), frame=auto_frame)
     try:
         ann = parse_init(detected, reader.size)
     except UserError as e:
@@ -395,7 +403,8 @@ def track_video(video: str | os.PathLike, init: str | os.PathLike | Annotation |
         written = _read_written(outdir, start)
 
     tracker = build_tracker(config)
-    model, state = tracker.initialise(reader.read(ann.frame), ann, focal, device=device)
+    model, state = tracker.initialise(_read_frame(reader, ann.frame), ann, focal,
+                                      device=device)
     resumed_from = None
     if written is not None and len(written.frames):
         state = tracker.restore(model, state, written.rows)
