@@ -389,6 +389,22 @@ def test_ctrl_c_keeps_rows_and_resume_continues(clip, tmp_path, capsys, monkeypa
         assert after[name][:8] == kept[name]
 
 
+def test_start_after_the_annotation_tracks_through_and_resumes(clip, reference, tmp_path):
+    """--start 3: frames 1-2 are tracked, not written; the rows are the whole run's rows."""
+    out = tmp_path / "out"
+    assert track(clip, out, "--start", "3", "--end", "6", "--no-visuals") == 0
+    whole = _rows(reference)
+    first = _rows(out)
+    for name in FILES:
+        assert first[name] == [whole[name][0]] + whole[name][4:7]
+    assert track(clip, out, "--start", "3", "--resume", "--no-visuals") == 0
+    after = _rows(out)
+    for name in FILES:
+        frames, _ = read_table(out / name, name[:-4])
+        assert frames.tolist() == list(range(3, FRAMES))
+        assert after[name][:4] == first[name]
+
+
 def test_resume_refuses_other_options(clip, tmp_path, capsys):
     out = tmp_path / "out"
     assert track(clip, out, "--end", "3", "--no-visuals") == 0

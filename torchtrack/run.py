@@ -457,7 +457,7 @@ def track_video(video: str | os.PathLike, init: str | os.PathLike | Annotation |
 
     write_meta()
     first_new = start if resumed_from is None else resumed_from
-    first_step = max(first_new, state.frame + 1)
+    first_step = state.frame + 1          # frames before first_new are tracked, not written
     write_first = first_new == ann.frame
     prog = Progress(max(end - first_step, 0) + write_first, enabled=progress, stream=log)
     status, message = "failed", "stopped by an error (see the traceback)"
