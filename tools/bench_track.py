@@ -11,6 +11,8 @@ is a warm-up and is not timed. Then one more pass at the default settings runs u
 and prints the milliseconds per frame of the tracker's own functions (cumulative, so nested
 rows overlap) and of the operations that cost the most (self time). The profiler slows Python
 down, so its figures are shares, not speeds; the fps figures come from the unprofiled passes.
+cProfile sees only the main thread: work that scoring hands to a thread pool shows up as
+``acquire`` of a lock (the main thread waiting for it).
 On a GPU, ``outputs`` copies each frame's result to the host, so every timed frame is
 complete. The last line reads ``fps <default> default, <f1024> at 1024 candidates``.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import os
 import pstats
 import sys
 import tempfile
@@ -126,9 +129,11 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             clip, ann, size = load_sequence(Path(args.seq) if args.seq else None,
                                             args.frames, Path(tmp))
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         print(f"{len(clip) - 2} timed frames {size[0]}x{size[1]} on {device}"
               + (f", {torch.get_num_threads()} CPU threads" if device.type == "cpu" else
-                 f" ({torch.cuda.get_device_name(device)})"))
+                 f" ({torch.cuda.get_device_name(device)})")
+              + f"; load average {load:.1f} on {os.cpu_count()} cores")
         results = {}
         for label, config in (("default", base), ("1024", base.replace(candidates=1024))):
             fps, spf = track_pass(config, clip, ann, size, device)
