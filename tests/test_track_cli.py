@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib.util
 import io
 import json
+import re
 import shutil
 import weakref
 from pathlib import Path
@@ -29,6 +30,13 @@ ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("track_cli", ROOT / "tools" / "track.py")
 track_cli = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(track_cli)
+
+
+def _tool(name: str):
+    spec = importlib.util.spec_from_file_location(f"{name}_tool", ROOT / "tools" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 FRAMES = 12
 FAST = "candidates: 16\nroot_candidates: 16\nbeam: 2\ntemplate_pixels: 64\neval_pixels: 32\n"
@@ -500,3 +508,27 @@ def test_a_failing_picture_never_loses_the_results(clip, reference, tmp_path, ca
     assert "warning: pictures not written: the codec is gone" in err
     assert csv_text(out) == csv_text(reference)
     assert (out / "motion.bvh").exists()
+
+
+# ----------------------------------------------------------------------------- the other tools
+
+def test_bench_track_prints_both_speeds_last(clip, capsys):
+    bench = _tool("bench_track")
+    assert bench.main(["--seq", str(clip["video"].parent), "--frames", "2",
+                       "--config", str(clip["config"])]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert re.fullmatch(r"fps \d+\.\d\d default, \d+\.\d\d at 1024 candidates", out[-1])
+    assert any("torchtrack/tracker.py:step" in line for line in out)
+
+
+def test_demo_renders_tracks_scores_and_says_where_to_look(clip, tmp_path, capsys):
+    demo = _tool("demo")
+    out = tmp_path / "demo"
+    assert demo.main(["--out", str(out), "--frames", "16", "--size", "160x120",
+                      "--config", str(clip["config"])]) == 0
+    text = capsys.readouterr().out
+    assert "2D error" in text and "where to look" in text
+    for name in ("overlay.mp4", "motion.bvh", "evaluation.json", "joints3d.csv"):
+        assert (out / "track" / name).exists(), name
+        assert str(out / "track" / name) in text or name.endswith(".csv")
+    assert json.loads((out / "track" / "evaluation.json").read_text())["frames"] == 16

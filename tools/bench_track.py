@@ -54,8 +54,9 @@ def load_sequence(seq: Path | None, frames: int, workdir: Path):
 
     if seq is None:
         seq = workdir / "seq"
-        print(f"rendering {frames + 1} frames, 640x480 ...", file=sys.stderr)
-        render_sequence(DEMO_BVH, seq, SynthOptions(size=(640, 480), length=max(frames + 1, 16),
+        length = max(frames + 1, 16)
+        print(f"rendering {length} frames, 640x480 ...", file=sys.stderr)
+        render_sequence(DEMO_BVH, seq, SynthOptions(size=(640, 480), length=length,
                                                     rest_frames=5, blend_frames=10,
                                                     keep_depth_motion=False), progress=False)
     reader = VideoReader(seq / "video.mp4")
