@@ -40,7 +40,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--frames", type=int, default=30, help="timed frames per setting (30)")
     p.add_argument("--device", default="cpu", help="cpu (default), cuda or cuda:N")
     p.add_argument("--config", help="YAML settings instead of the defaults")
-    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    p.add_argument("--threads", type=int,
+                   help="CPU threads scoring candidates (default: one per core, up to 4)")
     p.add_argument("--no-profile", action="store_true", help="skip the cProfile pass")
     p.add_argument("--top", type=int, default=14, help="rows of each profile table (14)")
     return p.parse_args(argv)
@@ -123,16 +124,15 @@ def main(argv=None) -> int:
 
         if args.frames < 2:
             raise UserError(f"--frames must be at least 2, got {args.frames}")
-        if args.threads is not None:
-            torch.set_num_threads(args.threads)
-        base = load_config(args.config, device=args.device)
+        base = load_config(args.config, device=args.device, threads=args.threads)
         device = resolve_device(base.device)
         with tempfile.TemporaryDirectory() as tmp:
             clip, ann, size = load_sequence(Path(args.seq) if args.seq else None,
                                             args.frames, Path(tmp))
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         print(f"{len(clip) - 2} timed frames {size[0]}x{size[1]} on {device}"
-              + (f", {torch.get_num_threads()} CPU threads" if device.type == "cpu" else
+              + (f", {base.threads or min(4, os.cpu_count() or 1)} scoring threads"
+                 if device.type == "cpu" else
                  f" ({torch.cuda.get_device_name(device)})")
               + f"; load average {load:.1f} on {os.cpu_count()} cores")
         results = {}

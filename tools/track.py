@@ -54,8 +54,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "stay empty, the first and last frames are kept. 0 or 1: off (default)")
     p.add_argument("--seed", type=int, help="random seed of the candidate sampling")
     p.add_argument("--threads", type=int,
-                   help="torch CPU threads (default: torch's choice; 1 is often faster on a "
-                        "busy machine)")
+                   help="CPU threads scoring candidates (default: one per core, up to 4; "
+                        "torch's own threads are set to 1, which is faster on small batches)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out from its last complete frame "
                         "(same options; --end may be later)")
@@ -78,15 +78,11 @@ def main(argv=None) -> int:
             raise UserError("give either --init or --auto-init, not both")
         if args.threads is not None and args.threads < 1:
             raise UserError(f"--threads must be 1 or more, got {args.threads}")
-        import torch
-
         from torchtrack.config import load_config
         from torchtrack.run import track_video
 
-        if args.threads is not None:
-            torch.set_num_threads(args.threads)
         cfg = load_config(args.config, candidates=args.candidates, device=args.device,
-                          smooth=args.smooth, seed=args.seed)
+                          smooth=args.smooth, seed=args.seed, threads=args.threads)
         summary = track_video(args.video, args.init, args.out, cfg, start=args.start,
                               end=args.end, focal_px=args.focal_px, resume=args.resume,
                               auto_init=args.auto_init, visuals=not args.no_visuals,

@@ -54,10 +54,10 @@ CHAINS = (("r_shoulder", "r_elbow", "r_wrist"), ("l_shoulder", "l_elbow", "l_wri
           ("r_hip", "r_knee", "r_ankle"), ("l_hip", "l_knee", "l_ankle"))
 # Angular search spread (radians) of each segment's bone direction between frames.
 _SIGMA_THETA = {"spine": 0.06, "neck": 0.05, "head": 0.08, "r_shoulder": 0.05,
-                "l_shoulder": 0.05, "r_hip": 0.05, "l_hip": 0.05}
+                "l_shoulder": 0.05, "r_hip": 0.10, "l_hip": 0.10}
 _SIGMA_THETA_LIMB = 0.22
 # Torso parts whose Euler angles are held near their last value (stiffness prior).
-_STIFF = {"neck", "r_shoulder", "l_shoulder", "r_hip", "l_hip"}
+_STIFF = {"neck", "r_shoulder", "l_shoulder"}
 _OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only this much nearer
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
@@ -100,6 +100,7 @@ class TrackState:
         rot: ``(J, 3, 3)`` each segment frame's global rotation (index 0: the root's).
         angles: ``(S, 3)`` Euler angles ``(z, y, x)``, radians, relative to the parent.
         vel: ``(J, 2)`` image velocity, pixels per frame.
+        dz_vel: ``(J,)`` change per frame of each joint's depth relative to its parent, metres.
         scores: ``(J,)`` match scores in ``[0, 1]``.
         weak: ``(J,)`` consecutive frames each joint matched poorly (widens its search).
         background: ``(H, W, 3)`` float background estimate, or None.
@@ -112,6 +113,7 @@ class TrackState:
     rot: torch.Tensor
     angles: torch.Tensor
     vel: torch.Tensor
+    dz_vel: torch.Tensor
     scores: torch.Tensor
     weak: torch.Tensor
     background: torch.Tensor | None
@@ -171,6 +173,20 @@ def _polar(parent_uv: torch.Tensor, theta: torch.Tensor, length_px: torch.Tensor
     return parent_uv + torch.stack([torch.cos(theta), torch.sin(theta)], -1) * length_px[..., None]
 
 
+def _frame_tensor(frame_bgr, device: torch.device) -> torch.Tensor:
+    """A frame as an ``(H, W, 3)`` uint8 tensor on ``device``, from numpy or a tensor."""
+    if isinstance(frame_bgr, torch.Tensor):
+        return frame_bgr.to(device=device)
+    return torch.from_numpy(np.ascontiguousarray(frame_bgr)).to(device)
+
+
+def _reflect(ratio: torch.Tensor) -> torch.Tensor:
+    """Clamp foreshortening ratios into ``[0.05, 1]``. Samples past 1 land on 1 (the bone
+    parallel to the image), which makes it the likeliest single value: measured on the
+    synthetic clips, that prior is worth about 1 px of mean error over reflecting at 1."""
+    return ratio.clamp(0.05, 1.0)
+
+
 def _bounded(x2: torch.Tensor) -> torch.Tensor:
     """A prior's penalty from a squared normalised distance: 0 at 0, tending to 1, so that a
     prior steers between good matches but never forbids a far one (self-recovery)."""
@@ -221,11 +237,11 @@ class Tracker(nn.Module):
         cfg = self.config
         dtype = torch.float32
         height, width = frame_bgr.shape[:2]
-        uv0 = torch.as_tensor(np.asarray(ann.joints_uv), dtype=dtype, device=device)
+        uv0 = torch.tensor(np.array(ann.joints_uv), dtype=dtype, device=device)
         lengths, scale = bone_lengths_from_annotation(uv0.double(), float(ann.height_m))
         lengths, scale = lengths.to(dtype), float(scale)
         widths = torch.as_tensor(np.asarray(ann.widths_px), dtype=dtype, device=device)
-        frame_t = torch.from_numpy(np.ascontiguousarray(frame_bgr)).to(device)
+        frame_t = _frame_tensor(frame_bgr, device)
         gen = torch.Generator(device=device).manual_seed(cfg.seed)
         cpu_gen = torch.Generator().manual_seed(cfg.seed)
         cardboard = build_cardboard(frame_t, uv0, widths, scale, n_pixels=cfg.template_pixels,
@@ -261,6 +277,7 @@ class Tracker(nn.Module):
             known = ~body
         state = TrackState(frame=int(ann.frame), uv=uv0, cam=fk.joints[0], rot=fk.rotations[0],
                            angles=angles0, vel=torch.zeros_like(uv0),
+                           dz_vel=uv0.new_zeros(J),
                            scores=torch.ones(J, dtype=dtype, device=device),
                            weak=torch.zeros(J, dtype=torch.long, device=device),
                            background=background, bg_known=known, generator=gen)
@@ -301,8 +318,8 @@ class Tracker(nn.Module):
         if len(rows["joints2d"]) >= 2:
             prev = torch.as_tensor(rows["joints2d"][-2], **like)
             vel = torch.nan_to_num(j2 - prev)
-        frames = len(rows["joints2d"])
-        return replace(state, frame=state.frame + frames - 1, uv=j2, cam=fk.joints[0],
+        frame = int(rows["frames"][-1]) if "frames" in rows else state.frame + len(rows["joints2d"]) - 1
+        return replace(state, frame=frame, uv=j2, cam=fk.joints[0],
                        rot=fk.rotations[0], angles=ang, vel=vel,
                        scores=torch.as_tensor(np.nan_to_num(rows["scores"][-1]), **like))
 
@@ -317,7 +334,7 @@ class Tracker(nn.Module):
             raise UserError(f"frame {state.frame + 1} is {frame_bgr.shape[1]}x"
                             f"{frame_bgr.shape[0]}, the video started at {width}x{height}")
         device = state.uv.device
-        img = torch.from_numpy(np.ascontiguousarray(frame_bgr)).to(device)
+        img = _frame_tensor(frame_bgr, device)
         bins = self.histogram.quantize(img)
         fg = self._foreground(state, img)
         inf_depth = torch.full((height, width), math.inf, device=device)
@@ -347,9 +364,12 @@ class Tracker(nn.Module):
                              tuple(_IDX[n] for n in left), uv, cam, rot, angles, scores)
 
         vel = uv - state.uv
+        parents = torch.tensor((0,) + PARENTS[1:], device=device)
+        rel_z = cam[:, 2] - cam[parents, 2]
+        dz_vel = rel_z - (state.cam[:, 2] - state.cam[parents, 2])
         weak = torch.where(scores < 0.45, state.weak + 1, torch.zeros_like(state.weak))
         new = replace(state, frame=state.frame + 1, uv=uv, cam=cam, rot=rot, angles=angles,
-                      vel=vel, scores=scores, weak=weak)
+                      vel=vel, dz_vel=dz_vel, scores=scores, weak=weak)
         if state.background is not None:
             new = self._update_background(new, maps, img)
         return new
@@ -461,11 +481,11 @@ class Tracker(nn.Module):
             math.pi if name not in _SIGMA_THETA else 0.6)
         wide_r = 0.25 + 0.75 * torch.rand(shape, generator=g, device=dev, dtype=dt)
         theta = torch.where(is_wide, wide_t, theta)
-        ratio = torch.where(is_wide, wide_r, ratio).clamp(0.05, 1.0)
+        ratio = _reflect(torch.where(is_wide, wide_r, ratio))
         theta[:, 0], ratio[:, 0] = theta0, r_pred                            # the prediction itself
         if around is not None:
             theta = around[0][:, None] + spread * sig_t * z1
-            ratio = (around[1][:, None] + spread * sig_r * z2).clamp(0.05, 1.0)
+            ratio = _reflect(around[1][:, None] + spread * sig_r * z2)
             theta[:, 0], ratio[:, 0] = around
         cand_uv = _polar(parent_uv[:, None, :], theta, ratio * max_px[:, None])   # (B, n, 2)
 
@@ -493,8 +513,11 @@ class Tracker(nn.Module):
         d2 = ((uv_flat - pred_abs) ** 2).sum(-1) / sig_px ** 2
         ratio_f = ratio[:, None].expand(b, 2, n).reshape(m)
         l2 = ((ratio_f - r_pred) / (0.08 + (r_pred - r_prev).abs())) ** 2
+        # Depth carries on at its velocity, so a bone swinging through the image plane
+        # (where the two roots meet) comes out on the other side, as limbs do.
         dz_prev = state.cam[j, 2] - state.cam[i, 2]
-        z2d = ((dz.reshape(m) - dz_prev) / (0.35 * length)) ** 2
+        dz_pred = dz_prev + 0.8 * state.dz_vel[j]
+        z2d = ((dz.reshape(m) - dz_pred) / (0.3 * length)) ** 2
         total = (match - cfg.w_motion * _bounded(d2) - cfg.w_length * _bounded(l2)
                  - cfg.w_depth * _bounded(z2d))
         total = total - 0.3 * (~feasible)[:, None, :].expand(b, 2, n).reshape(m).to(dt)
@@ -707,15 +730,17 @@ def _splat_into(maps: FrameMaps, uv: torch.Tensor, values: torch.Tensor, radius:
 def build_tracker(config: TrackerConfig | None = None) -> Tracker:
     """The default tracker for ``config`` (the config builder of STYLE.md's habit 7).
 
-    With ``config.threads`` above 1 on the CPU, candidates are scored by a pool of that many
-    threads and torch's own intra-op threads are set to 1: on small batches (hundreds of
-    candidates) torch's threads cost more in barriers than they gain, and stall badly on a
-    machine shared with other jobs.
+    On the CPU, torch's own intra-op threads are set to 1 (a process-wide setting): on the
+    tracker's small batches (hundreds of candidates) they cost more in barriers than they
+    gain, and stall badly on a machine shared with other jobs (measured here: 0.4 against
+    7 fps). With ``config.threads`` above 1 (0: one per core, up to 4), tiles of candidates
+    are scored concurrently by a pool of that many threads instead.
     """
     config = config or TrackerConfig()
-    threads = config.threads or min(4, os.cpu_count() or 1)
     executor = None
-    if threads > 1 and config.device == "cpu":
+    if torch.device(config.device).type == "cpu":
         torch.set_num_threads(1)
-        executor = ThreadPoolExecutor(threads, thread_name_prefix="torchtrack-score")
+        threads = config.threads or min(4, os.cpu_count() or 1)
+        if threads > 1:
+            executor = ThreadPoolExecutor(threads, thread_name_prefix="torchtrack-score")
     return Tracker(config, SkeletonFK(), HistogramBhattacharyya(), executor)
