@@ -16,13 +16,13 @@ for a in "$@"; do
   esac
 done
 PY=${PYTHON:-python3}
-quiet() { grep -vE "^WARNING: Location|BuildBackendWarning|^ *!!|^ *\*+$|^ *$" || true; }
+quiet() { grep -vE "^WARNING: Location|BuildBackendWarning|^ *!!|^ *\*+$|^ *$|careful with folders|name as your package|WheelFile" || true; }
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
   echo "setup: installing PyTorch (CPU build)" >&2
   .venv/bin/python -m pip install -q "torch==2.13.0" 2>&1 | quiet
-  .venv/bin/python -c "import torch" || { echo "setup: torch failed to install" >&2; exit 1; }
+  .venv/bin/python -c "import torch" 2>/dev/null || { echo "setup: torch failed to install" >&2; exit 1; }
 fi
 if [ "$want_test" = 1 ]; then
   echo "setup: installing torchtrack with its test and autoinit extras" >&2

@@ -240,7 +240,7 @@ class Tracker(nn.Module):
         uv0 = torch.tensor(np.array(ann.joints_uv), dtype=dtype, device=device)
         lengths, scale = bone_lengths_from_annotation(uv0.double(), float(ann.height_m))
         lengths, scale = lengths.to(dtype), float(scale)
-        widths = torch.as_tensor(np.asarray(ann.widths_px), dtype=dtype, device=device)
+        widths = torch.tensor(np.array(ann.widths_px), dtype=dtype, device=device)
         frame_t = _frame_tensor(frame_bgr, device)
         gen = torch.Generator(device=device).manual_seed(cfg.seed)
         cpu_gen = torch.Generator().manual_seed(cfg.seed)
