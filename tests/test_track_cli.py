@@ -42,14 +42,7 @@ FRAMES = 12
 FAST = "candidates: 16\nroot_candidates: 16\nbeam: 2\ntemplate_pixels: 64\neval_pixels: 32\n"
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One torch thread: the tracker's many small operations run faster so on a shared,
-    busy 2-core machine (4x here) than split over threads; restored afterwards."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="session")

@@ -25,14 +25,7 @@ TINY = TrackerConfig(candidates=16, root_candidates=16, beam=2, template_pixels=
                      eval_pixels=32)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """One torch thread: the tracker's many small operations run faster so on a shared,
-    busy 2-core machine (4x here) than split over threads; restored afterwards."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="session")

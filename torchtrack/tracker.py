@@ -41,7 +41,7 @@ from .cardboard import (ROOT, CardboardRenderer, FrameMaps, build_cardboard, def
                         prepare_frame, score_poses)
 from .config import TrackerConfig
 from .errors import UserError
-from .histogram import HistogramBhattacharyya, num_bins
+from .histogram import HistogramBhattacharyya
 from .skeleton import (JOINT_INDEX, JOINTS, PARENTS, REST_AXIS, REST_SIGN, S, SkeletonFK,
                        bone_lengths_from_annotation, segment_ik)
 
