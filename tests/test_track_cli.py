@@ -525,3 +525,19 @@ def test_demo_renders_tracks_scores_and_says_where_to_look(clip, tmp_path, capsy
         assert (out / "track" / name).exists(), name
         assert str(out / "track" / name) in text or name.endswith(".csv")
     assert json.loads((out / "track" / "evaluation.json").read_text())["frames"] == 16
+
+
+def test_motion_bvh_of_a_tracked_run_round_trips_through_bvhio(reference):
+    """motion.bvh of a real run, read by an independent BVH reader (bvhio) and put through
+    its forward kinematics, gives back the run's own 3D joints within 1 mm in every frame."""
+    from test_export import bvhio_world_positions
+
+    from torchtrack.export import CAM_TO_BVH
+    from torchtrack.results import read_results
+
+    res = read_results(reference)
+    got = bvhio_world_positions(reference / "motion.bvh") / 100.0            # cm -> m, BVH axes
+    want = res.joints3d @ CAM_TO_BVH.T
+    assert got.shape == want.shape
+    shift = got[0, 0] - want[0, 0]                                          # the floor origin
+    assert np.abs(got - shift - want).max() < 1e-3
