@@ -37,8 +37,8 @@ from torch import nn
 
 from .annotation import Annotation
 from .camera import calibrate_k, focal_from_fov, solve_child_depth
-from .cardboard import (ROOT, CardboardRenderer, FrameMaps, build_cardboard, deform_template,
-                        prepare_frame, score_poses)
+from .cardboard import (ROOT, CardboardRenderer, FrameMaps, Template, build_cardboard,
+                        deform_template, prepare_frame, score_poses)
 from .config import TrackerConfig
 from .errors import UserError
 from .histogram import HistogramBhattacharyya, num_bins
@@ -76,6 +76,10 @@ class TrackModel:
         splat_radius: ``(S + 1,)`` ints, disk radius that closes the gaps between stored pixels.
         image_size: ``(W, H)``.
         init_uv: ``(J, 2)`` annotated joints; init_angles: ``(S, 3)`` their Euler angles.
+        templates: ``S + 1`` :class:`Template` restricted to ``subsets`` (what every candidate
+            is scored on), built once here rather than ~30 times a frame.
+        splat_local: ``S`` tensors ``(P_splat, 3)``, each segment's template pixels that a
+            placed segment writes into the depth map (its ends left out).
     """
     bone_lengths: torch.Tensor
     root_scale: float
@@ -87,6 +91,8 @@ class TrackModel:
     image_size: tuple[int, int]
     init_uv: torch.Tensor
     init_angles: torch.Tensor
+    templates: tuple[Template, ...]
+    splat_local: tuple[torch.Tensor, ...]
 
 
 @dataclass(frozen=True)
@@ -268,8 +274,15 @@ class Tracker(nn.Module):
         cam0 = torch.cat([(uv0 - c) * scale, uv0.new_full((J, 1), z0)], 1)
         angles0 = self.skeleton.inverse(cam0[None])[0]
         fk = self.skeleton(angles0[None], lengths, cam0[None, 0])
+        templates = tuple(renderer.template(r, subsets[r]) for r in range(S + 1))
+        splat_local = []
+        for seg in range(S):
+            tpl = renderer.template(seg)
+            keep = (tpl.weight > 0) & (tpl.along > _SPLAT_ENDS) & (tpl.along < 1 - _SPLAT_ENDS)
+            splat_local.append(tpl.local[keep])
         model = TrackModel(lengths, scale, float(focal_px), principal, renderer, subsets,
-                           tuple(radius), (width, height), uv0, angles0)
+                           tuple(radius), (width, height), uv0, angles0, templates,
+                           tuple(splat_local))
         background, known = None, None
         if cfg.foreground:
             background = frame_t.float()
@@ -413,7 +426,7 @@ class Tracker(nn.Module):
                origin: torch.Tensor, subset: bool = True) -> torch.Tensor:
         """The appearance match in ``[0, 1]`` of ``M`` poses of one rectangle: ``(M,)``."""
         cfg = self.config
-        tpl = model.renderer.template(rect, model.subsets[rect] if subset else None)
+        tpl = model.templates[rect] if subset else model.renderer.template(rect)
         sc = score_poses(maps, tpl, rotation, origin, model.focal_px, model.principal_px,
                          executor=self.executor if rotation.device.type == "cpu" else None)
         wsum = cfg.w_hist + cfg.w_layout + cfg.w_foreground
@@ -625,9 +638,7 @@ class Tracker(nn.Module):
         angles[j - 1] = placed.angles[best]
         scores[j] = placed.match[best]
         seg = j - 1
-        tpl = model.renderer.template(seg)
-        keep = (tpl.weight > 0) & (tpl.along > _SPLAT_ENDS) & (tpl.along < 1 - _SPLAT_ENDS)
-        pix_uv, pix_z = deform_template(tpl.local[keep], placed.rot[best][None],
+        pix_uv, pix_z = deform_template(model.splat_local[seg], placed.rot[best][None],
                                         cam[PARENTS[j]][None], model.focal_px,
                                         model.principal_px)
         _splat_into(maps, pix_uv[0], pix_z[0] - _OCCLUSION_M, model.splat_radius[seg])
