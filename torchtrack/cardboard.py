@@ -598,6 +598,7 @@ def score_candidates(maps: FrameMaps, uv_px: torch.Tensor, template: Template,
 
 CPU_TILE = 512     # candidates per tile on CPU: the (tile, 3, P) intermediates stay in cache
 _COUNT_FLOOR = 1e-30
+_MIN_TILE = 128   # smaller tiles cost more in thread hand-off than they gain
 
 
 def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
@@ -640,11 +641,18 @@ def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
     n = rotation.shape[0]
     if tile is None:
         tile = CPU_TILE if rotation.device.type == "cpu" else n
-    if n > tile > 0:
+    # Equal tiles (666 -> 2 x 333, not 512 + 154), so that pool threads finish together; with
+    # a pool, a batch of at least 2 * _MIN_TILE is cut in two even if it fits one tile.
+    count = -(-n // tile) if tile > 0 else 1
+    if executor is not None and n >= 2 * _MIN_TILE:
+        count = max(count, 2)
+    if count > 1:
+        size = -(-n // count)
+
         def run(i: int) -> Scores:
-            return _score_poses_tile(maps, template, rotation[i:i + tile],
-                                     origin_cam[i:i + tile], focal_px, principal_px)
-        starts = range(0, n, tile)
+            return _score_poses_tile(maps, template, rotation[i:i + size],
+                                     origin_cam[i:i + size], focal_px, principal_px)
+        starts = range(0, n, size)
         parts = list(executor.map(run, starts) if executor is not None else map(run, starts))
         return Scores(*(torch.cat(t) for t in zip(*(
             (q.bhattacharyya, q.agreement, q.coverage, q.foreground) for q in parts))))
