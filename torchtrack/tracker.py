@@ -349,7 +349,8 @@ class Tracker(nn.Module):
         device = state.uv.device
         img = _frame_tensor(frame_bgr, device)
         bins = self.histogram.quantize(img)
-        fg = self._foreground(state, img)
+        img_f = img.float() if state.background is not None else None
+        fg = self._foreground(state, img_f)
         inf_depth = torch.full((height, width), math.inf, device=device)
         maps = prepare_frame(bins, fg=fg, depth_buffer=inf_depth, margin_m=-_OCCLUSION_M)
 
@@ -384,7 +385,7 @@ class Tracker(nn.Module):
         new = replace(state, frame=state.frame + 1, uv=uv, cam=cam, rot=rot, angles=angles,
                       vel=vel, dz_vel=dz_vel, scores=scores, weak=weak)
         if state.background is not None:
-            new = self._update_background(new, maps, img)
+            new = self._update_background(new, maps, img_f)
         return new
 
     def _track_root(self, model, state, maps, uv, cam, rot, scores) -> None:
@@ -648,21 +649,28 @@ class Tracker(nn.Module):
     # ----------------------------------------------------------------------------------------
 
     def _foreground(self, state: TrackState, img: torch.Tensor) -> torch.Tensor | None:
-        """``(H, W)`` foreground probability from the background model, or None."""
+        """``(H, W)`` foreground probability from the background model, or None.
+
+        ``img``: ``(H, W, 3)`` float frame. In place on fresh tensors, and the known pixels'
+        mean from the full sum (no boolean indexing), one host sync in all.
+        """
         if state.background is None:
             return None
-        diff2 = (img.float() - state.background).square().sum(-1)          # (H, W)
-        fg = 1.0 - torch.exp(-diff2 / (2 * 3 * 14.0 ** 2))
-        fg = torch.where(state.bg_known, fg, torch.full_like(fg, 0.5))
-        # A moving camera (most known background changed) makes the model useless.
+        diff2 = torch.sub(img, state.background).square_().sum(-1)         # (H, W)
+        # 1 - exp(-d2 / c), written in place: -d2 / c == d2 / -c exactly.
+        fg = diff2.div_(-(2 * 3 * 14.0 ** 2)).exp_().neg_().add_(1.0)
         known = state.bg_known
-        if bool(known.any()) and float(fg[known].mean()) > 0.5:
+        fg.masked_fill_(~known, 0.5)
+        # A moving camera (most known background changed) makes the model useless.
+        n_known = known.sum()
+        known_sum = fg.sum() - 0.5 * (known.numel() - n_known)
+        if bool((n_known > 0) & (known_sum > 0.5 * n_known)):
             return None
         return fg
 
     def _update_background(self, state: TrackState, maps: FrameMaps,
                            img: torch.Tensor) -> TrackState:
-        """Blend the frame into the background where the tracked body is not.
+        """Blend the ``(H, W, 3)`` float frame into the background where the body is not.
 
         Every ``_BG_EVERY`` frames (a background changes slowly); the body mask is the placed
         segments' depth map, dilated at a quarter of the resolution (cheap, and generous).
@@ -675,9 +683,9 @@ class Tracker(nn.Module):
         free = ~body
         alpha = 0.15
         first = free & ~state.bg_known
-        bg = torch.where(free[..., None], (1 - alpha) * state.background + alpha * img.float(),
+        bg = torch.where(free[..., None], (1 - alpha) * state.background + alpha * img,
                          state.background)
-        bg = torch.where(first[..., None], img.float(), bg)
+        bg = torch.where(first[..., None], img, bg)
         return replace(state, background=bg, bg_known=state.bg_known | free)
 
     # ----------------------------------------------------------------------------------------
