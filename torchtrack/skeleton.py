@@ -156,6 +156,8 @@ def segment_ik(bone: torch.Tensor, axis: int | torch.Tensor,
     check_tensor(bone, "bone", ["*", 3], finite=False)
     if isinstance(axis, int) and axis not in (0, 1):
         raise UserError(f"axis must be 0 (x) or 1 (y), got {axis}")
+    if isinstance(axis, int) and isinstance(sign, int):
+        return _segment_ik_fixed(bone, axis, sign)
     axis = torch.as_tensor(axis, device=bone.device)
     sign = torch.as_tensor(sign, device=bone.device)
     dx, dy, dz = bone.unbind(-1)
@@ -166,6 +168,29 @@ def segment_ik(bone: torch.Tensor, axis: int | torch.Tensor,
     along_x = torch.stack([torch.atan2(sdy, sdx), torch.atan2(-sdz, planar), zero], -1)
     angles = torch.where((axis == 1)[..., None], along_y, along_x)
     return angles, euler_to_matrix(angles)
+
+
+def _segment_ik_fixed(bone: torch.Tensor, axis: int, sign: int
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`segment_ik` for one rest axis and sign (the tracker's hot path): only that
+    axis's branch, and ``R`` written out from the two non-zero angles' cos and sin. The
+    written-out entries are the products that ``Rz @ Ry @ Rx`` forms with one angle 0 (every
+    other term is an exact 0), so ``R`` is bit-identical to ``euler_to_matrix``'s."""
+    dx, dy, dz = bone.unbind(-1)
+    sdx, sdy, sdz = sign * dx, sign * dy, sign * dz
+    planar = torch.hypot(dx, dy)
+    zero = torch.zeros_like(dx)
+    if axis == 1:                                     # angles (a, 0, g): R = Rz(a) Rx(g)
+        a, g = torch.atan2(-sdx, sdy), torch.atan2(sdz, planar)
+        angles = torch.stack([a, zero, g], -1)
+        cz, sz, cx, sx = torch.cos(a), torch.sin(a), torch.cos(g), torch.sin(g)
+        rows = [cz, -sz * cx, sz * sx, sz, cz * cx, -cz * sx, zero, sx, cx]
+    else:                                             # angles (a, b, 0): R = Rz(a) Ry(b)
+        a, b = torch.atan2(sdy, sdx), torch.atan2(-sdz, planar)
+        angles = torch.stack([a, b, zero], -1)
+        cz, sz, cy, sy = torch.cos(a), torch.sin(a), torch.cos(b), torch.sin(b)
+        rows = [cz * cy, -sz, cz * sy, sz * cy, cz, sz * sy, -sy, zero, cy]
+    return angles, torch.stack(rows, -1).reshape(*bone.shape[:-1], 3, 3)
 
 
 def _forward_kinematics(angles: torch.Tensor, bone_lengths: torch.Tensor, root_pos: torch.Tensor,
