@@ -534,11 +534,13 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
     n, p = flat.shape
     k = maps.num_bins
     weight = template.weight
-    got = maps.bins.index_select(0, flat.reshape(-1)).view(n, p)      # (N, P) bins
     hidden = None
     if maps.depth is not None and depth is not None:
         hidden = maps.depth.index_select(0, flat.reshape(-1)).view(n, p) < depth
-        got = got.masked_fill(hidden, k)
+        # A hidden pixel looks up padded index 0 instead, a border pixel: sentinel bin K and
+        # foreground 0, as if masked (one masked_fill instead of one per map).
+        flat = flat.masked_fill(hidden, 0)
+    got = maps.bins.index_select(0, flat.reshape(-1)).view(n, p)      # (N, P) bins
     # Empty bins start at a tiny normal number, not 0: sqrt(0) is ~30x slower than sqrt(x)
     # on some x86 CPUs (measured here), and 1e-30 changes no score by more than 1e-14.
     counts = torch.full((n, k + 1), _COUNT_FLOOR, dtype=weight.dtype, device=weight.device)
@@ -552,8 +554,6 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
     agreement = same.view(torch.uint8).to(weight.dtype) @ weight / denom
     if maps.fg is not None:
         fg = maps.fg.index_select(0, flat.reshape(-1)).view(n, p)
-        if hidden is not None:
-            fg = fg.masked_fill(hidden, 0)
         foreground = fg.to(weight.dtype) @ weight / (255 * denom)
     else:
         foreground = torch.ones_like(valid_w)
@@ -669,7 +669,7 @@ def _score_poses_tile(maps: FrameMaps, template: Template, rotation: torch.Tenso
     pose = torch.cat([rotation, origin_cam[:, :, None]], 2)             # (N, 3, 4)
     # Candidates too near the camera or not finite are scored 0; their pose is swapped for a
     # harmless one first, so that no per-pixel test (and no host sync) is needed for them.
-    bad = ((origin_cam[:, 2] - template.radius) <= NEAR_M) | ~torch.isfinite(pose).all(2).all(1)
+    bad = ((origin_cam[:, 2] - template.radius) <= NEAR_M) | ~torch.isfinite(pose).view(n, 12).all(1)
     safe = pose.new_tensor([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
     pose = camera @ torch.where(bad[:, None, None], safe, pose)
     cam = torch.mm(pose.reshape(n * 3, 4), template.local_h).view(n, 3, p)
