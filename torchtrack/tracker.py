@@ -353,6 +353,9 @@ class Tracker(nn.Module):
         fg = self._foreground(state, img_f)
         inf_depth = torch.full((height, width), math.inf, device=device)
         maps = prepare_frame(bins, fg=fg, depth_buffer=inf_depth, margin_m=-_OCCLUSION_M)
+        # The depth map holds float16 values (see _splat_into) stored as float32, so that the
+        # per-candidate lookups compare without a conversion (float16 -> float32 is exact).
+        maps = replace(maps, depth=maps.depth.float())
 
         uv = state.uv.clone()
         cam = state.cam.clone()
@@ -733,17 +736,31 @@ def _dilate(mask: torch.Tensor, size: int) -> torch.Tensor:
 
 def _splat_into(maps: FrameMaps, uv: torch.Tensor, values: torch.Tensor, radius: int) -> None:
     """Write ``min(map, value)`` over a ``(2r+1)^2`` square around each point into the padded
-    depth map of ``maps`` (in place: the maps belong to this frame's step)."""
+    depth map of ``maps`` (in place: the maps belong to this frame's step). Values are rounded
+    to float16 first (the :class:`FrameMaps` depth precision), whatever the map's dtype."""
     width, height = maps.width, maps.height
-    r = torch.arange(-radius, radius + 1, device=uv.device, dtype=uv.dtype)
-    off = torch.stack(torch.meshgrid(r, r, indexing="xy"), -1).reshape(-1, 2)   # (D, 2)
+    off = _square_offsets(radius, uv.device, uv.dtype)                         # (D, 2)
     pts = (uv[:, None, :] + off[None]).reshape(-1, 2)                          # (M*D, 2)
     u = torch.floor(pts[:, 0] + 0.5).long()
     v = torch.floor(pts[:, 1] + 0.5).long()
     ok = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    flat = (v[ok] + 1) * (width + 2) + (u[ok] + 1)
-    vals = values[:, None].expand(-1, off.shape[0]).reshape(-1)[ok].to(maps.depth.dtype)
+    # Points outside the frame write inf (a no-op under amin) at index 0: no boolean indexing.
+    flat = torch.where(ok, (v + 1) * (width + 2) + (u + 1), 0)
+    vals = values.to(torch.float16).to(maps.depth.dtype)[:, None].expand(-1, off.shape[0])
+    vals = vals.reshape(-1).masked_fill(~ok, math.inf)
     maps.depth.scatter_reduce_(0, flat, vals, reduce="amin")
+
+
+_OFFSETS: dict = {}
+
+
+def _square_offsets(radius: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """``((2r+1)^2, 2)`` pixel offsets of a square, row by row (cached: a constant)."""
+    key = (radius, device, dtype)
+    if key not in _OFFSETS:
+        r = torch.arange(-radius, radius + 1, device=device, dtype=dtype)
+        _OFFSETS[key] = torch.stack(torch.meshgrid(r, r, indexing="xy"), -1).reshape(-1, 2)
+    return _OFFSETS[key]
 
 
 def build_tracker(config: TrackerConfig | None = None) -> Tracker:
