@@ -669,7 +669,8 @@ def _score_poses_tile(maps: FrameMaps, template: Template, rotation: torch.Tenso
     pose = torch.cat([rotation, origin_cam[:, :, None]], 2)             # (N, 3, 4)
     # Candidates too near the camera or not finite are scored 0; their pose is swapped for a
     # harmless one first, so that no per-pixel test (and no host sync) is needed for them.
-    bad = ((origin_cam[:, 2] - template.radius) <= NEAR_M) | ~torch.isfinite(pose).view(n, 12).all(1)
+    # (A sum of the 12 entries is finite exactly when all are, for any pose below 1e37 m.)
+    bad = ((origin_cam[:, 2] - template.radius) <= NEAR_M) | ~pose.view(n, 12).sum(1).isfinite()
     safe = pose.new_tensor([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
     pose = camera @ torch.where(bad[:, None, None], safe, pose)
     cam = torch.mm(pose.reshape(n * 3, 4), template.local_h).view(n, 3, p)
