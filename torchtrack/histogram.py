@@ -75,6 +75,20 @@ def _features(colors: torch.Tensor, order: str) -> tuple[torch.Tensor, torch.Ten
     return lum, r, g
 
 
+def _features_nograd(colors: torch.Tensor, order: str
+                     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`_features` for binning (no gradients): the same operations in the same order,
+    but in place on fresh tensors, since every new full-frame tensor costs page faults."""
+    red, green, blue = _channels(colors, order)
+    total = red + green + blue
+    lum = total / 3
+    damp = torch.neg(lum).div_(L_DARK).exp_().neg_().add_(1)      # 1 - exp(-lum / L_DARK)
+    denom = total.add_(3 * _EPS_CHROMA)
+    r = torch.add(red, _EPS_CHROMA).div_(denom).sub_(1 / 3).mul_(damp).add_(1 / 3)
+    g = torch.add(green, _EPS_CHROMA).div_(denom).sub_(1 / 3).mul_(damp).add_(1 / 3)
+    return lum, r, g
+
+
 def _tri_index(i: torch.Tensor, j: torch.Tensor, c_bins: int) -> torch.Tensor:
     j = torch.minimum(j, (c_bins - 1) - i)  # fold a cell past the diagonal back onto it
     return i * c_bins - (i * (i - 1)) // 2 + j
@@ -90,7 +104,7 @@ def color_bins(colors: torch.Tensor, order: str = "bgr", *, l_bins: int = L_BINS
     Returns:
         ``(*,)`` long in ``[0, K)``.
     """
-    lum, r, g = _features(colors.detach(), order)
+    lum, r, g = _features_nograd(colors.detach(), order)
     # Grid cell (l, r, g) in float (exact: < 2^24 cells), then one table lookup to the bin.
     li = (lum * l_bins).floor_().clamp_(0, l_bins - 1)
     ri = (r * c_bins).floor_().clamp_(0, c_bins - 1)
