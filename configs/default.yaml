@@ -19,4 +19,4 @@ foreground: true             # use a static-camera background model to weight pi
 smooth: 0                    # centred moving-average window applied to the output (0: off)
 seed: 0
 device: cpu
-threads: 0                   # CPU threads scoring candidates (0: one per core, up to 4)
+threads: 1                   # CPU threads scoring candidates (0: one per core, up to 4; 1 was faster on a busy 2-core machine)

@@ -41,7 +41,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--device", default="cpu", help="cpu (default), cuda or cuda:N")
     p.add_argument("--config", help="YAML settings instead of the defaults")
     p.add_argument("--threads", type=int,
-                   help="CPU threads scoring candidates (default: one per core, up to 4)")
+                   help="CPU threads scoring candidates (default 1; 0: one per core, up to 4)")
     p.add_argument("--no-profile", action="store_true", help="skip the cProfile pass")
     p.add_argument("--top", type=int, default=14, help="rows of each profile table (14)")
     return p.parse_args(argv)

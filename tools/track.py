@@ -54,7 +54,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "stay empty, the first and last frames are kept. 0 or 1: off (default)")
     p.add_argument("--seed", type=int, help="random seed of the candidate sampling")
     p.add_argument("--threads", type=int,
-                   help="CPU threads scoring candidates (default: one per core, up to 4; "
+                   help="CPU threads scoring candidates (default 1; 0: one per core, up to 4; "
                         "torch's own threads are set to 1, which is faster on small batches)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --out from its last complete frame "

@@ -43,7 +43,7 @@ class TrackerConfig:
     smooth: int = 0                 # centred moving-average window applied to the output (0: off)
     seed: int = 0
     device: str = "cpu"
-    threads: int = 0                # CPU threads scoring candidates (0: one per core, up to 4)
+    threads: int = 1                # CPU threads scoring candidates (0: one per core, up to 4; 1 was faster on a busy 2-core machine)
 
     def replace(self, **changes) -> "TrackerConfig":
         return dataclasses.replace(self, **changes)

@@ -770,7 +770,9 @@ def build_tracker(config: TrackerConfig | None = None) -> Tracker:
     tracker's small batches (hundreds of candidates) they cost more in barriers than they
     gain, and stall badly on a machine shared with other jobs (measured here: 0.4 against
     7 fps). With ``config.threads`` above 1 (0: one per core, up to 4), tiles of candidates
-    are scored concurrently by a pool of that many threads instead.
+    are scored concurrently by a pool of that many threads instead. The default is 1: once the
+    per-call overhead was cut, a pool of 2 was about 10% slower than none on this 2-core
+    machine at load 4 (median fps of back-to-back runs, tools/track.py and bench_track.py).
     """
     config = config or TrackerConfig()
     executor = None
