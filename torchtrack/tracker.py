@@ -37,8 +37,8 @@ from torch import nn
 
 from .annotation import Annotation
 from .camera import calibrate_k, focal_from_fov, solve_child_depth
-from .cardboard import (ROOT, CardboardRenderer, FrameMaps, build_cardboard, deform_template,
-                        prepare_frame, score_poses)
+from .cardboard import (ROOT, CardboardRenderer, FrameMaps, Template, build_cardboard,
+                        deform_template, prepare_frame, score_poses)
 from .config import TrackerConfig
 from .errors import UserError
 from .histogram import HistogramBhattacharyya
@@ -76,6 +76,10 @@ class TrackModel:
         splat_radius: ``(S + 1,)`` ints, disk radius that closes the gaps between stored pixels.
         image_size: ``(W, H)``.
         init_uv: ``(J, 2)`` annotated joints; init_angles: ``(S, 3)`` their Euler angles.
+        templates: ``S + 1`` :class:`Template` restricted to ``subsets`` (what every candidate
+            is scored on), built once here rather than ~30 times a frame.
+        splat_local: ``S`` tensors ``(P_splat, 3)``, each segment's template pixels that a
+            placed segment writes into the depth map (its ends left out).
     """
     bone_lengths: torch.Tensor
     root_scale: float
@@ -87,6 +91,8 @@ class TrackModel:
     image_size: tuple[int, int]
     init_uv: torch.Tensor
     init_angles: torch.Tensor
+    templates: tuple[Template, ...]
+    splat_local: tuple[torch.Tensor, ...]
 
 
 @dataclass(frozen=True)
@@ -268,8 +274,15 @@ class Tracker(nn.Module):
         cam0 = torch.cat([(uv0 - c) * scale, uv0.new_full((J, 1), z0)], 1)
         angles0 = self.skeleton.inverse(cam0[None])[0]
         fk = self.skeleton(angles0[None], lengths, cam0[None, 0])
+        templates = tuple(renderer.template(r, subsets[r]) for r in range(S + 1))
+        splat_local = []
+        for seg in range(S):
+            tpl = renderer.template(seg)
+            keep = (tpl.weight > 0) & (tpl.along > _SPLAT_ENDS) & (tpl.along < 1 - _SPLAT_ENDS)
+            splat_local.append(tpl.local[keep])
         model = TrackModel(lengths, scale, float(focal_px), principal, renderer, subsets,
-                           tuple(radius), (width, height), uv0, angles0)
+                           tuple(radius), (width, height), uv0, angles0, templates,
+                           tuple(splat_local))
         background, known = None, None
         if cfg.foreground:
             background = frame_t.float()
@@ -336,9 +349,13 @@ class Tracker(nn.Module):
         device = state.uv.device
         img = _frame_tensor(frame_bgr, device)
         bins = self.histogram.quantize(img)
-        fg = self._foreground(state, img)
+        img_f = img.float() if state.background is not None else None
+        fg = self._foreground(state, img_f)
         inf_depth = torch.full((height, width), math.inf, device=device)
         maps = prepare_frame(bins, fg=fg, depth_buffer=inf_depth, margin_m=-_OCCLUSION_M)
+        # The depth map holds float16 values (see _splat_into) stored as float32, so that the
+        # per-candidate lookups compare without a conversion (float16 -> float32 is exact).
+        maps = replace(maps, depth=maps.depth.float())
 
         uv = state.uv.clone()
         cam = state.cam.clone()
@@ -371,7 +388,7 @@ class Tracker(nn.Module):
         new = replace(state, frame=state.frame + 1, uv=uv, cam=cam, rot=rot, angles=angles,
                       vel=vel, dz_vel=dz_vel, scores=scores, weak=weak)
         if state.background is not None:
-            new = self._update_background(new, maps, img)
+            new = self._update_background(new, maps, img_f)
         return new
 
     def _track_root(self, model, state, maps, uv, cam, rot, scores) -> None:
@@ -413,7 +430,7 @@ class Tracker(nn.Module):
                origin: torch.Tensor, subset: bool = True) -> torch.Tensor:
         """The appearance match in ``[0, 1]`` of ``M`` poses of one rectangle: ``(M,)``."""
         cfg = self.config
-        tpl = model.renderer.template(rect, model.subsets[rect] if subset else None)
+        tpl = model.templates[rect] if subset else model.renderer.template(rect)
         sc = score_poses(maps, tpl, rotation, origin, model.focal_px, model.principal_px,
                          executor=self.executor if rotation.device.type == "cpu" else None)
         wsum = cfg.w_hist + cfg.w_layout + cfg.w_foreground
@@ -625,9 +642,7 @@ class Tracker(nn.Module):
         angles[j - 1] = placed.angles[best]
         scores[j] = placed.match[best]
         seg = j - 1
-        tpl = model.renderer.template(seg)
-        keep = (tpl.weight > 0) & (tpl.along > _SPLAT_ENDS) & (tpl.along < 1 - _SPLAT_ENDS)
-        pix_uv, pix_z = deform_template(tpl.local[keep], placed.rot[best][None],
+        pix_uv, pix_z = deform_template(model.splat_local[seg], placed.rot[best][None],
                                         cam[PARENTS[j]][None], model.focal_px,
                                         model.principal_px)
         _splat_into(maps, pix_uv[0], pix_z[0] - _OCCLUSION_M, model.splat_radius[seg])
@@ -637,21 +652,28 @@ class Tracker(nn.Module):
     # ----------------------------------------------------------------------------------------
 
     def _foreground(self, state: TrackState, img: torch.Tensor) -> torch.Tensor | None:
-        """``(H, W)`` foreground probability from the background model, or None."""
+        """``(H, W)`` foreground probability from the background model, or None.
+
+        ``img``: ``(H, W, 3)`` float frame. In place on fresh tensors, and the known pixels'
+        mean from the full sum (no boolean indexing), one host sync in all.
+        """
         if state.background is None:
             return None
-        diff2 = (img.float() - state.background).square().sum(-1)          # (H, W)
-        fg = 1.0 - torch.exp(-diff2 / (2 * 3 * 14.0 ** 2))
-        fg = torch.where(state.bg_known, fg, torch.full_like(fg, 0.5))
-        # A moving camera (most known background changed) makes the model useless.
+        diff2 = torch.sub(img, state.background).square_().sum(-1)         # (H, W)
+        # 1 - exp(-d2 / c), written in place: -d2 / c == d2 / -c exactly.
+        fg = diff2.div_(-(2 * 3 * 14.0 ** 2)).exp_().neg_().add_(1.0)
         known = state.bg_known
-        if bool(known.any()) and float(fg[known].mean()) > 0.5:
+        fg.masked_fill_(~known, 0.5)
+        # A moving camera (most known background changed) makes the model useless.
+        n_known = known.sum()
+        known_sum = fg.sum() - 0.5 * (known.numel() - n_known)
+        if bool((n_known > 0) & (known_sum > 0.5 * n_known)):
             return None
         return fg
 
     def _update_background(self, state: TrackState, maps: FrameMaps,
                            img: torch.Tensor) -> TrackState:
-        """Blend the frame into the background where the tracked body is not.
+        """Blend the ``(H, W, 3)`` float frame into the background where the body is not.
 
         Every ``_BG_EVERY`` frames (a background changes slowly); the body mask is the placed
         segments' depth map, dilated at a quarter of the resolution (cheap, and generous).
@@ -664,9 +686,9 @@ class Tracker(nn.Module):
         free = ~body
         alpha = 0.15
         first = free & ~state.bg_known
-        bg = torch.where(free[..., None], (1 - alpha) * state.background + alpha * img.float(),
+        bg = torch.where(free[..., None], (1 - alpha) * state.background + alpha * img,
                          state.background)
-        bg = torch.where(first[..., None], img.float(), bg)
+        bg = torch.where(first[..., None], img, bg)
         return replace(state, background=bg, bg_known=state.bg_known | free)
 
     # ----------------------------------------------------------------------------------------
@@ -714,17 +736,31 @@ def _dilate(mask: torch.Tensor, size: int) -> torch.Tensor:
 
 def _splat_into(maps: FrameMaps, uv: torch.Tensor, values: torch.Tensor, radius: int) -> None:
     """Write ``min(map, value)`` over a ``(2r+1)^2`` square around each point into the padded
-    depth map of ``maps`` (in place: the maps belong to this frame's step)."""
+    depth map of ``maps`` (in place: the maps belong to this frame's step). Values are rounded
+    to float16 first (the :class:`FrameMaps` depth precision), whatever the map's dtype."""
     width, height = maps.width, maps.height
-    r = torch.arange(-radius, radius + 1, device=uv.device, dtype=uv.dtype)
-    off = torch.stack(torch.meshgrid(r, r, indexing="xy"), -1).reshape(-1, 2)   # (D, 2)
+    off = _square_offsets(radius, uv.device, uv.dtype)                         # (D, 2)
     pts = (uv[:, None, :] + off[None]).reshape(-1, 2)                          # (M*D, 2)
     u = torch.floor(pts[:, 0] + 0.5).long()
     v = torch.floor(pts[:, 1] + 0.5).long()
     ok = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    flat = (v[ok] + 1) * (width + 2) + (u[ok] + 1)
-    vals = values[:, None].expand(-1, off.shape[0]).reshape(-1)[ok].to(maps.depth.dtype)
+    # Points outside the frame write inf (a no-op under amin) at index 0: no boolean indexing.
+    flat = torch.where(ok, (v + 1) * (width + 2) + (u + 1), 0)
+    vals = values.to(torch.float16).to(maps.depth.dtype)[:, None].expand(-1, off.shape[0])
+    vals = vals.reshape(-1).masked_fill(~ok, math.inf)
     maps.depth.scatter_reduce_(0, flat, vals, reduce="amin")
+
+
+_OFFSETS: dict = {}
+
+
+def _square_offsets(radius: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """``((2r+1)^2, 2)`` pixel offsets of a square, row by row (cached: a constant)."""
+    key = (radius, device, dtype)
+    if key not in _OFFSETS:
+        r = torch.arange(-radius, radius + 1, device=device, dtype=dtype)
+        _OFFSETS[key] = torch.stack(torch.meshgrid(r, r, indexing="xy"), -1).reshape(-1, 2)
+    return _OFFSETS[key]
 
 
 def build_tracker(config: TrackerConfig | None = None) -> Tracker:
@@ -734,7 +770,9 @@ def build_tracker(config: TrackerConfig | None = None) -> Tracker:
     tracker's small batches (hundreds of candidates) they cost more in barriers than they
     gain, and stall badly on a machine shared with other jobs (measured here: 0.4 against
     7 fps). With ``config.threads`` above 1 (0: one per core, up to 4), tiles of candidates
-    are scored concurrently by a pool of that many threads instead.
+    are scored concurrently by a pool of that many threads instead. The default is 1: once the
+    per-call overhead was cut, a pool of 2 was about 10% slower than none on this 2-core
+    machine at load 4 (median fps of back-to-back runs, tools/track.py and bench_track.py).
     """
     config = config or TrackerConfig()
     executor = None
