@@ -514,6 +514,12 @@ class Tracker(nn.Module):
         z = parent_cam[:, 2, None, None] + dz
         cam_j = torch.cat([uv_c * (z / f)[..., None], z[..., None]], -1)     # (B, 2, n, 3)
         bone = cam_j - parent_cam[:, None, None, :]
+        # A candidate longer on the image than the bone can be (no real root) sits at the
+        # vertex: pull it back to the bone's length so that every pose keeps its bone lengths
+        # (the 3D output, and the BVH built from it, are then exact).
+        bone = bone * (length / torch.linalg.vector_norm(bone, dim=-1, keepdim=True)
+                       .clamp_min(1e-9))
+        cam_j = parent_cam[:, None, None, :] + bone
         bone_par = torch.einsum("bji,brnj->brni", parent_rot, bone)           # R^T bone
         ang, r_local = segment_ik(bone_par, REST_AXIS[seg], REST_SIGN[seg])
         r_glob = parent_rot[:, None, None] @ r_local                          # (B, 2, n, 3, 3)
