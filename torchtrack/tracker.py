@@ -9,16 +9,18 @@ Per frame, parents before children:
 3. Every other joint draws candidates around its predicted position, in polar form about its
    already placed parent (direction and foreshortening of the bone); each 2D candidate gets
    both depth roots of eq. 3, IK gives its Euler angles, FK its deformed template, and all of
-   them are scored as one batch. Limb chains (elbow -> wrist, knee -> ankle) keep a beam of
-   parent hypotheses and choose the pair that scores best together.
+   them are scored as one batch; a fine pass follows around the best. The torso (spine, neck,
+   head) is placed segment by segment; the limb chains (shoulder -> elbow -> wrist, hip ->
+   knee -> ankle) by beam search, the path that scores best together.
 4. The chosen segment's template is splatted into a depth map of placed segments: later
    segments may not claim those pixels unless they lie clearly in front of them (this is both
-   self-occlusion and "a pixel explained once is not explained again").
+   self-occlusion and "a pixel explained once is not explained again"). Left and right limbs
+   that claim the same pixels are resolved by trying both orders.
 
-Beyond the paper (each switchable in :class:`~torchtrack.config.TrackerConfig`): a per-pixel
-colour-layout term next to the histogram, foreground weighting, motion / foreshortening /
-depth-continuity / torso-stiffness priors, a beam over limb chains, the root's scale searched
-per frame, both depth roots kept.
+Beyond the paper (weighted or switched in :class:`~torchtrack.config.TrackerConfig`): a
+per-pixel colour-layout term next to the histogram, foreground weighting, bounded motion /
+foreshortening / depth-velocity / torso-stiffness priors, beam search over limb chains, the
+root's scale searched per frame, both depth roots kept.
 
 Conventions: see :mod:`torchtrack.skeleton` (axes, Euler order) and :mod:`torchtrack.camera`.
 Everything per frame lives in :class:`TrackState`; what is fixed for a video lives in
