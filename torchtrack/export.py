@@ -40,11 +40,12 @@ import os
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from .errors import UserError
 from .results import read_results
 from .skeleton import (ANKLE_HEIGHT_FRACTION, JOINT_INDEX, JOINTS, PARENTS, REST_AXIS, REST_SIGN,
-                       SEGMENTS)
+                       SEGMENTS, euler_to_matrix, segment_ik)
 
 UNITS = {"cm": 100.0, "m": 1.0}
 DEFAULT_FPS = 30.0
@@ -67,16 +68,6 @@ def rest_directions() -> np.ndarray:
     d = np.zeros((len(SEGMENTS), 3))
     d[np.arange(len(SEGMENTS)), REST_AXIS] = REST_SIGN
     return d
-
-
-def euler_zyx_matrix(angles: np.ndarray) -> np.ndarray:
-    """``(*, 3)`` angles (z, y, x) in radians to ``(*, 3, 3)`` matrices ``Rz @ Ry @ Rx``."""
-    z, y, x = np.moveaxis(np.asarray(angles, dtype=np.float64), -1, 0)
-    cz, sz, cy, sy, cx, sx = np.cos(z), np.sin(z), np.cos(y), np.sin(y), np.cos(x), np.sin(x)
-    return np.stack([
-        np.stack([cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx], -1),
-        np.stack([sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx], -1),
-        np.stack([-sy, cy * sx, cy * cx], -1)], -2)
 
 
 def matrix_to_euler_zyx(rot: np.ndarray) -> np.ndarray:
@@ -129,20 +120,11 @@ def inverse_kinematics(joints_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         bone = p[:, j] - p[:, parent]                                    # (F, 3) camera
         with np.errstate(invalid="ignore", divide="ignore"):
             d = bone / np.linalg.norm(bone, axis=-1, keepdims=True)
-        d = np.einsum("fba,fb->fa", rot[:, parent], d) * REST_SIGN[s]    # parent frame, signed
-        a = np.full((n, 3), np.nan)
-        with np.errstate(invalid="ignore"):
-            if REST_AXIS[s] == 1:   # along y: y = 0, d = (-sin z cos x, cos z cos x, sin x)
-                a[:, 0] = np.arctan2(-d[:, 0], d[:, 1])
-                a[:, 1] = 0.0
-                a[:, 2] = np.arcsin(np.clip(d[:, 2], -1, 1))
-            else:                   # along x: x = 0, d = (cos z cos y, sin z cos y, -sin y)
-                a[:, 0] = np.arctan2(d[:, 1], d[:, 0])
-                a[:, 1] = np.arcsin(np.clip(-d[:, 2], -1, 1))
-                a[:, 2] = 0.0
+        d = np.einsum("fba,fb->fa", rot[:, parent], d)                   # parent frame
+        a = segment_ik(torch.from_numpy(d), REST_AXIS[s], REST_SIGN[s])[0].numpy()
         a[~np.isfinite(d).all(-1)] = np.nan
         angles[:, s] = _fill_along_frames(a)
-        rot[:, j] = rot[:, parent] @ euler_zyx_matrix(angles[:, s])
+        rot[:, j] = rot[:, parent] @ euler_to_matrix(torch.from_numpy(angles[:, s])).numpy()
     return angles, rot
 
 
