@@ -12,6 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 
 import evaluate as evaluate_cli  # noqa: E402
+import compare_configs  # noqa: E402
 import run_suite  # noqa: E402
 from test_baseline2d import stick_figure  # noqa: E402
 
@@ -165,3 +166,12 @@ def test_run_suite_both_runs_2d_when_3d_is_missing(tmp_path, capsys, monkeypatch
     assert "does not exist" in captured.err and "mean px 3d" in captured.out
     row = json.loads((tmp_path / "r" / "table.json").read_text())["rows"][0]
     assert row["3d"]["status"] == "failed" and row["2d"]["status"] == "ok"
+
+
+def test_compare_configs_bad_input_exits_2(tmp_path, capsys):
+    assert compare_configs.main([str(tmp_path / "nope"), "--configs", "-"]) == 2
+    assert "suite folder not found" in capsys.readouterr().err
+    assert compare_configs.main([str(tmp_path), "--configs", str(tmp_path / "x.yaml")]) == 2
+    assert "config file not found" in capsys.readouterr().err
+    assert compare_configs.main([str(tmp_path), "--configs", "-"]) == 2
+    assert "holds no sequence" in capsys.readouterr().err
