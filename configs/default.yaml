@@ -5,7 +5,7 @@ candidates: 512              # 2D candidate positions per joint and frame
 root_candidates: 256         # candidates for the pelvis (translation and scale)
 beam: 2                      # hypotheses kept per level of a limb chain (shoulder->elbow->wrist)
 template_pixels: 384         # cardboard pixels stored per segment
-eval_pixels: 160             # of them, scored per candidate (a fixed random subset)
+eval_pixels: 256             # of them, scored per candidate (a fixed random subset)
 fov_deg: 60.0                # horizontal field of view assumed without focal_px / calibration
 root_scale_search: 0.04      # relative range of the root's scale searched per frame (0: fixed, as the paper)
 w_hist: 1.0                  # weight of the colour-histogram Bhattacharyya coefficient

@@ -29,7 +29,7 @@ class TrackerConfig:
     root_candidates: int = 256      # candidates for the pelvis (translation and scale)
     beam: int = 2                   # hypotheses kept per level of a limb chain (shoulder->elbow->wrist)
     template_pixels: int = 384      # cardboard pixels stored per segment
-    eval_pixels: int = 160          # of them, scored per candidate (a fixed random subset)
+    eval_pixels: int = 256          # of them, scored per candidate (a fixed random subset)
     fov_deg: float = 60.0           # horizontal field of view assumed without focal_px / calibration
     root_scale_search: float = 0.04  # relative range of the root's scale searched per frame (0: fixed, as the paper)
     w_hist: float = 1.0             # weight of the colour-histogram Bhattacharyya coefficient
