@@ -188,7 +188,7 @@ def _frame_tensor(frame_bgr, device: torch.device) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(frame_bgr)).to(device)
 
 
-def _reflect(ratio: torch.Tensor) -> torch.Tensor:
+def _clamp_ratio(ratio: torch.Tensor) -> torch.Tensor:
     """Clamp foreshortening ratios into ``[0.05, 1]``. Samples past 1 land on 1 (the bone
     parallel to the image), which makes it the likeliest single value: measured on the
     synthetic clips, that prior is worth about 1 px of mean error over reflecting at 1."""
@@ -500,11 +500,11 @@ class Tracker(nn.Module):
             math.pi if name not in _SIGMA_THETA else 0.6)
         wide_r = 0.25 + 0.75 * torch.rand(shape, generator=g, device=dev, dtype=dt)
         theta = torch.where(is_wide, wide_t, theta)
-        ratio = _reflect(torch.where(is_wide, wide_r, ratio))
+        ratio = _clamp_ratio(torch.where(is_wide, wide_r, ratio))
         theta[:, 0], ratio[:, 0] = theta0, r_pred                            # the prediction itself
         if around is not None:
             theta = around[0][:, None] + spread * sig_t * z1
-            ratio = _reflect(around[1][:, None] + spread * sig_r * z2)
+            ratio = _clamp_ratio(around[1][:, None] + spread * sig_r * z2)
             theta[:, 0], ratio[:, 0] = around
         cand_uv = _polar(parent_uv[:, None, :], theta, ratio * max_px[:, None])   # (B, n, 2)
 
