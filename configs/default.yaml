@@ -16,7 +16,7 @@ w_length: 0.6                # prior on changes of a limb's 2D foreshortening be
 w_depth: 0.2                 # continuity of each bone's depth between frames
 torso_stiffness: 4.0         # how strongly neck / shoulders / hips keep their torso pose
 foreground: true             # use a static-camera background model to weight pixels
-smooth: 0                    # centred moving-average window applied to the output (0: off)
+smooth: 5                    # centred moving-average window applied to the output (0: off)
 seed: 0
 device: cpu
 threads: 1                   # CPU threads scoring candidates (0: one per core, up to 4; 1 was faster on a busy 2-core machine)

@@ -39,7 +39,8 @@ def _tool(name: str):
     return module
 
 FRAMES = 12
-FAST = "candidates: 16\nroot_candidates: 16\nbeam: 2\ntemplate_pixels: 64\neval_pixels: 32\n"
+FAST = ("candidates: 16\nroot_candidates: 16\nbeam: 2\ntemplate_pixels: 64\neval_pixels: 32\n"
+        "smooth: 0\n")       # the rows as tracked (the default smooths them at the end)
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -51,7 +51,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "(joints2d, joints3d and angles; scores are kept). It is applied at the "
                         "end: the rows as tracked are written as the run goes and kept as "
                         "joints2d_raw.csv, joints3d_raw.csv and angles_raw.csv. Lost values "
-                        "stay empty, the first and last frames are kept. 0 or 1: off (default)")
+                        "stay empty, the first and last frames are kept. 0 or 1: off (default 5, "
+                        "from the config)")
     p.add_argument("--seed", type=int, help="random seed of the candidate sampling")
     p.add_argument("--threads", type=int,
                    help="CPU threads scoring candidates (default 1; 0: one per core, up to 4; "

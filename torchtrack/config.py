@@ -40,7 +40,7 @@ class TrackerConfig:
     w_depth: float = 0.2            # continuity of each bone's depth between frames
     torso_stiffness: float = 4.0    # how strongly neck / shoulders / hips keep their torso pose
     foreground: bool = True         # use a static-camera background model to weight pixels
-    smooth: int = 0                 # centred moving-average window applied to the output (0: off)
+    smooth: int = 5                 # centred moving-average window applied to the output (0: off)
     seed: int = 0
     device: str = "cpu"
     threads: int = 1                # CPU threads scoring candidates (0: one per core, up to 4; 1 was faster on a busy 2-core machine)
