@@ -134,3 +134,35 @@ def test_restore_continues_from_written_rows(sequence):
     np.testing.assert_allclose(state.cam.numpy(), first["joints3d"][-1], atol=1e-3)
     state = tracker.step(model, state, sequence["frames"][5])
     assert state.frame == 5 and torch.isfinite(state.uv).all()
+
+
+def test_a_hidden_share_scores_hidden_score(sequence):
+    """A template's share that a nearer placed part hides gets ``hidden_score``; what is in
+    view scores as before. The forearm of the first frame is slid across a frame whose left
+    half lies behind a near occluder, so its hidden share runs from none to all."""
+    from torchtrack.cardboard import prepare_frame, score_poses
+    from torchtrack.skeleton import PARENTS
+
+    frame = sequence["frames"][0]
+    plain = build_tracker(TINY.replace(hidden_score=0.0))
+    kind = build_tracker(TINY.replace(hidden_score=0.2))
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], TINY)
+    model, state = plain.initialise(frame, sequence["ann"], focal)
+    height, width = frame.shape[:2]
+    depth = torch.full((height, width), float("inf"))
+    depth[:, : width // 2] = 0.5                                  # nearer than the subject
+    maps = prepare_frame(plain.histogram.quantize(torch.from_numpy(frame)), depth_buffer=depth)
+    j = JOINTS.index("r_wrist")
+    shift = torch.linspace(-0.6, 0.6, 41) * state.cam[0, 2] * width / (2 * focal)
+    origin = state.cam[PARENTS[j]].repeat(41, 1)
+    origin[:, 0] += shift                                         # slide along x, metres
+    rot = state.rot[j].expand(41, 3, 3)
+    m0 = plain._score(model, maps, j - 1, rot, origin)
+    m1 = kind._score(model, maps, j - 1, rot, origin)
+    cover = score_poses(maps, model.templates[j - 1], rot, origin, model.focal_px,
+                        model.principal_px).coverage
+    hidden, seen = cover < 1e-6, cover > 1 - 1e-6
+    assert hidden.any() and seen.any() and not (hidden | seen).all()
+    torch.testing.assert_close(m1 - m0, 0.2 * (1 - cover))
+    torch.testing.assert_close(m1[seen], m0[seen])
+    torch.testing.assert_close(m1[hidden] - m0[hidden], torch.full_like(m1[hidden], 0.2))

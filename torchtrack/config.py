@@ -35,6 +35,7 @@ class TrackerConfig:
     w_hist: float = 1.0             # weight of the colour-histogram Bhattacharyya coefficient
     w_layout: float = 1.0           # weight of the per-pixel colour agreement with the deformed template
     w_foreground: float = 0.5       # weight of the share of foreground pixels under the template
+    hidden_score: float = 0.15      # match credited for a template's share that cannot be seen (hidden by a nearer part, claimed, outside the frame)
     w_motion: float = 0.3           # motion prior: distance from the prediction, in search radii
     w_length: float = 0.6           # prior on changes of a limb's 2D foreshortening between frames
     w_depth: float = 0.2            # continuity of each bone's depth between frames
@@ -86,6 +87,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
                         f"({cfg.template_pixels})")
     if not 1.0 < cfg.fov_deg < 170.0:
         raise UserError(f"{source}: fov_deg must be between 1 and 170 degrees")
+    if not 0.0 <= cfg.hidden_score <= 1.0:
+        raise UserError(f"{source}: hidden_score must be between 0 and 1")
     if cfg.threads < 0:
         raise UserError(f"{source}: threads must be 0 (one per core) or more")
     if cfg.smooth < 0:

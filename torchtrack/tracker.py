@@ -20,7 +20,8 @@ Per frame, parents before children:
 Beyond the paper (weighted or switched in :class:`~torchtrack.config.TrackerConfig`): a
 per-pixel colour-layout term next to the histogram, foreground weighting, bounded motion /
 foreshortening / depth-velocity / torso-stiffness priors, beam search over limb chains, the
-root's scale searched per frame, both depth roots kept.
+root's scale searched per frame, both depth roots kept, and a fixed low score for the share of
+a template that cannot be seen (``hidden_score``: a limb behind the body is not forced out).
 
 Conventions: see :mod:`torchtrack.skeleton` (axes, Euler order) and :mod:`torchtrack.camera`.
 Everything per frame lives in :class:`TrackState`; what is fixed for a video lives in
@@ -438,7 +439,9 @@ class Tracker(nn.Module):
         wsum = cfg.w_hist + cfg.w_layout + cfg.w_foreground
         app = (cfg.w_hist * sc.bhattacharyya + cfg.w_layout * sc.agreement
                + cfg.w_foreground * sc.foreground) / wsum
-        return app * (0.4 + 0.6 * sc.coverage)
+        # What cannot be seen is neither evidence for nor against a pose: its share gets a
+        # fixed, low score, so that a limb passing behind the body may stay there.
+        return app * (0.4 + 0.6 * sc.coverage) + cfg.hidden_score * (1 - sc.coverage)
 
     def _candidates(self, model: TrackModel, state: TrackState, maps: FrameMaps, j: int,
                     parent_uv: torch.Tensor, parent_cam: torch.Tensor, parent_rot: torch.Tensor,
