@@ -14,6 +14,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 import evaluate as evaluate_cli  # noqa: E402
 import compare_configs  # noqa: E402
 import run_suite  # noqa: E402
+import yaw_error  # noqa: E402
 from test_baseline2d import stick_figure  # noqa: E402
 
 
@@ -175,3 +176,30 @@ def test_compare_configs_bad_input_exits_2(tmp_path, capsys):
     assert "config file not found" in capsys.readouterr().err
     assert compare_configs.main([str(tmp_path), "--configs", "-"]) == 2
     assert "holds no sequence" in capsys.readouterr().err
+
+
+def test_yaw_error_splits_frontal_and_turned_frames(tmp_path, capsys):
+    """A body turning from frontal to profile about the vertical axis: the yaw of its
+    shoulder line is the turn, and the error of each half is the offset given to it."""
+    from torchtrack.skeleton import JOINT_INDEX
+
+    F = 10
+    turn = np.radians(np.linspace(0, 90, F))                        # 0 .. 90 degrees
+    j3 = np.zeros((F, 16, 3)) + np.array([0, 0, 4.0])
+    for name, side in (("r_shoulder", -1), ("l_shoulder", 1)):
+        j3[:, JOINT_INDEX[name], 0] = side * 0.2 * np.cos(turn)
+        j3[:, JOINT_INDEX[name], 2] = 4.0 + side * 0.2 * np.sin(turn)
+    np.testing.assert_allclose(yaw_error.torso_yaw_deg(j3), np.degrees(turn), atol=1e-9)
+    j2 = j3[..., :2] / j3[..., 2:] * 800 + 320
+    write_results(tmp_path / "suite" / "seq" / "gt", j2, j3)
+    off = np.where(np.degrees(turn) < 35, 2.0, 8.0)[:, None, None] * np.array([1.0, 0.0])
+    write_results(tmp_path / "runs" / "seq", j2 + off)
+    png = tmp_path / "yaw.png"
+    assert yaw_error.main([str(tmp_path / "suite"), str(tmp_path / "runs"), "--out", str(png),
+                           "--frontal-deg", "35"]) == 0
+    row = capsys.readouterr().out.splitlines()[1].split()
+    assert row[0] == "seq" and float(row[2]) == pytest.approx(2.0)
+    assert float(row[4]) == pytest.approx(8.0)
+    assert png.stat().st_size > 1000
+    assert yaw_error.main([str(tmp_path / "suite"), str(tmp_path / "nothing")]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
