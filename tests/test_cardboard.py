@@ -2,13 +2,14 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
 
-from torchtrack.cardboard import (ROOT, CardboardRenderer, build_cardboard, deform_template,
-                                  in_frame, new_depth_buffer, prepare_frame, random_subset,
-                                  sample_colors, score_candidates, score_candidates_reference,
+from torchtrack.cardboard import (ROOT, CardboardRenderer, TemplateGroup, build_cardboard,
+                                  deform_template, in_frame, new_depth_buffer, prepare_frame,
+                                  random_subset, sample_colors, score_candidates, score_candidates_reference,
                                   score_poses, splat_claimed, splat_depth, splat_maps)
 from torchtrack.errors import UserError
 from torchtrack.histogram import quantize_colors
@@ -311,3 +312,35 @@ def test_tiles_and_executor_match_one_batch(generator):
         tiled = score_poses(maps, tpl, rot, origin, F_PX, C_PX, tile=8, executor=pool)
     for f in ("bhattacharyya", "agreement", "coverage", "foreground"):
         torch.testing.assert_close(getattr(whole, f), getattr(tiled, f))
+
+
+def test_a_template_group_scores_as_one_call_per_template(generator):
+    """Two segments in one call, each block against its own template and its own depth map,
+    equal one call per segment with that segment's map (tiled or not)."""
+    frame, card = _build(generator)
+    joints = _joints()
+    segs = (JOINT_INDEX["r_elbow"] - 1, JOINT_INDEX["l_elbow"] - 1)
+    poses = [_random_poses(generator, 21, joints, r) for r in segs]
+    bins = quantize_colors(frame)
+    # Different occluders per group: group 0 sees a near blocker over the left half.
+    near = torch.full((H, W), math.inf, dtype=torch.float64)
+    near[:, : W // 2] = 0.5
+    depths = [prepare_frame(bins, depth_buffer=near).depth,
+              prepare_frame(bins, depth_buffer=torch.full((H, W), math.inf)).depth]
+    maps = prepare_frame(bins, depth_buffer=near)
+    grouped = replace(maps, depth=torch.cat(depths))
+    group = TemplateGroup(tuple(card.segment(r) for r in segs))
+    rot = torch.cat([p[0] for p in poses])
+    origin = torch.cat([p[1] for p in poses])
+    for tile in (0, 8):
+        together = score_poses(grouped, group, rot, origin, F_PX, C_PX, tile=tile)
+        for g, r in enumerate(segs):
+            alone = score_poses(replace(maps, depth=depths[g]), card.segment(r), *poses[g],
+                                F_PX, C_PX)
+            for f in ("bhattacharyya", "agreement", "coverage", "foreground"):
+                torch.testing.assert_close(getattr(together, f)[g * 21:(g + 1) * 21],
+                                           getattr(alone, f))
+    # The blocker hides part of group 0 only.
+    assert together.coverage[:21].mean() < together.coverage[21:].mean()
+    with pytest.raises(UserError, match="equal blocks"):
+        score_poses(grouped, group, rot[:-1], origin[:-1], F_PX, C_PX)

@@ -93,6 +93,18 @@ def test_segment_ik_all_segments_in_one_call(generator):
     torch.testing.assert_close(got, angles, atol=1e-10, rtol=0)
 
 
+def test_segment_ik_one_axis_signs_per_row(generator):
+    """One rest axis with a sign per row (a left / right pair in one call): the fast path
+    equals the general one element for element."""
+    bone = torch.randn(2, 5, 3, generator=generator, dtype=F64)
+    sign = torch.tensor([-1.0, 1.0], dtype=F64).view(2, 1)
+    for axis in (0, 1):
+        fast, r_fast = segment_ik(bone, axis, sign)
+        ref, r_ref = segment_ik(bone, torch.full((2, 5), axis), sign.expand(2, 5))
+        torch.testing.assert_close(fast, ref, atol=1e-12, rtol=0)
+        torch.testing.assert_close(r_fast, r_ref, atol=1e-12, rtol=0)
+
+
 def test_rest_pose_closed_form(device, dtype):
     lengths = lengths_m(dtype=dtype).to(device)
     root = torch.tensor([[0.1, -0.2, 3.0]], dtype=dtype, device=device)

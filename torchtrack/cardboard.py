@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -110,6 +110,21 @@ def random_subset(template: Template, p_eval: int, generator: torch.Generator) -
         raise UserError("the segment's cardboard rectangle has no pixels inside the first frame")
     index = torch.multinomial(live, min(p_eval, count), replacement=False, generator=generator)
     return template.subset(index.sort().values)
+
+
+@dataclass(frozen=True)
+class TemplateGroup:
+    """Templates scored in one :func:`score_poses` call (e.g. the right and the left forearm):
+    the poses come in equal blocks, one per template."""
+    templates: tuple[Template, ...]
+
+    @staticmethod
+    def of(template: "Template | TemplateGroup") -> "TemplateGroup":
+        return template if isinstance(template, TemplateGroup) else TemplateGroup((template,))
+
+    @property
+    def size(self) -> int:
+        return len(self.templates)
 
 
 @dataclass(frozen=True)
@@ -426,6 +441,25 @@ class FrameMaps:
         """Row stride of the padded maps, ``W + 2``."""
         return self.width + 2
 
+    @property
+    def num_pixels(self) -> int:
+        """Length of one padded flat map, ``(H + 2) * (W + 2)``."""
+        return (self.height + 2) * (self.width + 2)
+
+    def with_group_depths(self, count: int) -> "FrameMaps":
+        """These maps with ``count`` copies of the depth map end to end: scored with a
+        :class:`TemplateGroup` of ``count`` templates, each group sees only its own copy (two
+        limbs placed at once, each as if the other were not there yet)."""
+        return replace(self, depth=self.depth.repeat(count))
+
+    def group_depth(self, index: int) -> "FrameMaps":
+        """Group ``index``'s maps: its own depth map where :meth:`with_group_depths` made one
+        per group (a view: splatting into it writes into that group's map), else these."""
+        size = self.num_pixels
+        if self.depth is None or self.depth.numel() == size:
+            return self
+        return replace(self, depth=self.depth[index * size:(index + 1) * size])
+
 
 def _pad_flat(x: torch.Tensor, value) -> torch.Tensor:
     """``(H, W) -> ((H + 2) * (W + 2),)`` padded flat map (module convention)."""
@@ -601,7 +635,7 @@ _COUNT_FLOOR = 1e-30
 _MIN_TILE = 128   # smaller tiles cost more in thread hand-off than they gain
 
 
-def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
+def score_poses(maps: FrameMaps, template: Template | TemplateGroup, rotation: torch.Tensor,
                 origin_cam: torch.Tensor, focal_px: float,
                 principal_px: tuple[float, float], *, tile: int | None = None,
                 executor: Executor | None = None) -> Scores:
@@ -625,9 +659,15 @@ def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
     other jobs this is far steadier than torch's own intra-op threads, which stall at every
     operation's barrier when a core is taken away.
 
+    Several segments can be scored in one call: with a :class:`TemplateGroup` of ``G``
+    templates, the ``N`` poses are ``G`` equal blocks, block ``g`` posing template ``g`` (and
+    seeing depth map ``g`` where ``maps`` holds one per group, :meth:`FrameMaps.with_group_depths`).
+    Each block is tiled as above; what the call costs beyond its tiles is paid once.
+
     Args:
         maps: the frame's :class:`FrameMaps`.
-        template: the segment's :class:`Template` (or a :func:`random_subset` of it).
+        template: the segment's :class:`Template` (or a :func:`random_subset` of it), or a
+            :class:`TemplateGroup`.
         rotation: ``(N, 3, 3)`` segment frame's global rotation per candidate.
         origin_cam: ``(N, 3)`` its parent joint, camera metres.
         focal_px: ``f``, pixels (a Python number).
@@ -638,7 +678,10 @@ def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
     """
     check_tensor(rotation, "rotation", ["N", 3, 3], finite=False)   # shapes only: no host sync
     check_tensor(origin_cam, "origin_cam", [rotation.shape[0], 3], finite=False)
-    n = rotation.shape[0]
+    group = TemplateGroup.of(template)
+    if rotation.shape[0] % group.size:
+        raise UserError(f"{rotation.shape[0]} poses do not split into {group.size} equal blocks")
+    n = rotation.shape[0] // group.size
     if tile is None:
         tile = CPU_TILE if rotation.device.type == "cpu" else n
     # Equal tiles (666 -> 2 x 333, not 512 + 154), so that pool threads finish together; with
@@ -646,17 +689,20 @@ def score_poses(maps: FrameMaps, template: Template, rotation: torch.Tensor,
     count = -(-n // tile) if tile > 0 else 1
     if executor is not None and n >= 2 * _MIN_TILE:
         count = max(count, 2)
-    if count > 1:
-        size = -(-n // count)
+    size = -(-n // count)
+    tiles = [(g, g * n + i) for g in range(group.size) for i in range(0, n, size)]
+    if len(tiles) == 1:
+        return _score_poses_tile(maps.group_depth(0), group.templates[0], rotation, origin_cam,
+                                 focal_px, principal_px)
 
-        def run(i: int) -> Scores:
-            return _score_poses_tile(maps, template, rotation[i:i + size],
-                                     origin_cam[i:i + size], focal_px, principal_px)
-        starts = range(0, n, size)
-        parts = list(executor.map(run, starts) if executor is not None else map(run, starts))
-        return Scores(*(torch.cat(t) for t in zip(*(
-            (q.bhattacharyya, q.agreement, q.coverage, q.foreground) for q in parts))))
-    return _score_poses_tile(maps, template, rotation, origin_cam, focal_px, principal_px)
+    def run(tile_: tuple[int, int]) -> Scores:
+        g, i = tile_
+        end = min(i + size, (g + 1) * n)
+        return _score_poses_tile(maps.group_depth(g), group.templates[g], rotation[i:end],
+                                 origin_cam[i:end], focal_px, principal_px)
+    parts = list(executor.map(run, tiles) if executor is not None else map(run, tiles))
+    return Scores(*(torch.cat(t) for t in zip(*(
+        (q.bhattacharyya, q.agreement, q.coverage, q.foreground) for q in parts))))
 
 
 def _score_poses_tile(maps: FrameMaps, template: Template, rotation: torch.Tensor,

@@ -156,7 +156,7 @@ def segment_ik(bone: torch.Tensor, axis: int | torch.Tensor,
     check_tensor(bone, "bone", ["*", 3], finite=False)
     if isinstance(axis, int) and axis not in (0, 1):
         raise UserError(f"axis must be 0 (x) or 1 (y), got {axis}")
-    if isinstance(axis, int) and isinstance(sign, int):
+    if isinstance(axis, int):
         return _segment_ik_fixed(bone, axis, sign)
     axis = torch.as_tensor(axis, device=bone.device)
     sign = torch.as_tensor(sign, device=bone.device)
@@ -170,10 +170,10 @@ def segment_ik(bone: torch.Tensor, axis: int | torch.Tensor,
     return angles, euler_to_matrix(angles)
 
 
-def _segment_ik_fixed(bone: torch.Tensor, axis: int, sign: int
+def _segment_ik_fixed(bone: torch.Tensor, axis: int, sign: int | torch.Tensor
                       ) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`segment_ik` for one rest axis and sign (the tracker's hot path): only that
-    axis's branch, and ``R`` written out from the two non-zero angles' cos and sin. The
+    """:func:`segment_ik` for one rest axis (the tracker's hot path; ``sign`` an int or a
+    tensor broadcasting with ``bone``'s leading dimensions): only that axis's branch, and ``R`` written out from the two non-zero angles' cos and sin. The
     written-out entries are the products that ``Rz @ Ry @ Rx`` forms with one angle 0 (every
     other term is an exact 0), so ``R`` is bit-identical to ``euler_to_matrix``'s."""
     dx, dy, dz = bone.unbind(-1)

@@ -11,7 +11,8 @@ Per frame, parents before children:
    both depth roots of eq. 3, IK gives its Euler angles, FK its deformed template, and all of
    them are scored as one batch; a fine pass follows around the best. The torso (spine, neck,
    head) is placed segment by segment; the limb chains (shoulder -> elbow -> wrist, hip ->
-   knee -> ankle) by beam search, the path that scores best together.
+   knee -> ankle) by beam search, the path that scores best together, the right and the left
+   chain of a pair in the same batches (each as if the other were not placed yet).
 4. The chosen segment's template is splatted into a depth map of placed segments: later
    segments may not claim those pixels unless they lie clearly in front of them (this is both
    self-occlusion and "a pixel explained once is not explained again"). Left and right limbs
@@ -32,7 +33,7 @@ from __future__ import annotations
 import math
 import os
 from concurrent.futures import Executor, ThreadPoolExecutor
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 import torch
@@ -40,8 +41,8 @@ from torch import nn
 
 from .annotation import Annotation
 from .camera import calibrate_k, focal_from_fov, solve_child_depth
-from .cardboard import (ROOT, CardboardRenderer, FrameMaps, Template, build_cardboard,
-                        deform_template, prepare_frame, score_poses)
+from .cardboard import (ROOT, CardboardRenderer, FrameMaps, Template, TemplateGroup,
+                        build_cardboard, deform_template, prepare_frame, score_poses)
 from .config import TrackerConfig
 from .errors import UserError
 from .histogram import HistogramBhattacharyya
@@ -83,6 +84,7 @@ class TrackModel:
             is scored on), built once here rather than ~30 times a frame.
         splat_local: ``S`` tensors ``(P_splat, 3)``, each segment's template pixels that a
             placed segment writes into the depth map (its ends left out).
+        groups: :class:`_Group` of each tuple of joints placed together, made when first used.
     """
     bone_lengths: torch.Tensor
     root_scale: float
@@ -96,6 +98,36 @@ class TrackModel:
     init_angles: torch.Tensor
     templates: tuple[Template, ...]
     splat_local: tuple[torch.Tensor, ...]
+    groups: dict = field(default_factory=dict, compare=False, repr=False)
+
+
+@dataclass(frozen=True)
+class _Group:
+    """What candidates of ``G`` joints placed together need (:func:`_group`)."""
+    joints: torch.Tensor        # (G,) long
+    parents: torch.Tensor       # (G,) long
+    segments: torch.Tensor      # (G,) long
+    axis: int                   # the rest axis, shared
+    sign: torch.Tensor          # (G, 1, 1, 1) rest signs
+    templates: TemplateGroup
+
+
+def _group(model: TrackModel, joints: tuple[int, ...]) -> _Group:
+    """The :class:`_Group` of ``joints`` (one joint, or a left / right pair), cached."""
+    grp = model.groups.get(joints)
+    if grp is None:
+        segs = [j - 1 for j in joints]
+        if len({REST_AXIS[s] for s in segs}) != 1:
+            raise ValueError(f"joints {joints} have different rest axes")
+        dev = model.bone_lengths.device
+        as_long = lambda xs: torch.tensor(xs, dtype=torch.long, device=dev)  # noqa: E731
+        grp = _Group(as_long(joints), as_long([PARENTS[j] for j in joints]), as_long(segs),
+                     REST_AXIS[segs[0]],
+                     torch.tensor([REST_SIGN[s] for s in segs], dtype=model.bone_lengths.dtype,
+                                  device=dev).view(-1, 1, 1, 1),
+                     TemplateGroup(tuple(model.templates[s] for s in segs)))
+        model.groups[joints] = grp
+    return grp
 
 
 @dataclass(frozen=True)
@@ -371,11 +403,11 @@ class Tracker(nn.Module):
         for name in TORSO_ORDER:
             j = _IDX[name]
             i = PARENTS[j]
-            parent = (uv[i][None], cam[i][None], rot[i][None])
-            placed = self._candidates(model, state, maps, j, *parent, n_coarse)
+            parent = (uv[i][None, None], cam[i][None, None], rot[i][None, None])
+            placed = self._candidates(model, state, maps, (j,), *parent, n_coarse)
             best = placed.pick(torch.argmax(placed.total)[None])
-            fine = self._candidates(model, state, maps, j, *parent, n_fine,
-                                    around=(best.theta, best.ratio))
+            fine = self._candidates(model, state, maps, (j,), *parent, n_fine,
+                                    around=(best.theta[None], best.ratio[None]))
             placed = _Placed.cat(best, fine)
             self._commit(model, maps, j, placed, int(torch.argmax(placed.total)), uv, cam, rot,
                          angles, scores)
@@ -415,12 +447,14 @@ class Tracker(nn.Module):
                                                                        dtype=dt) - 1))
         scale[0] = s_prev
         root_cam = torch.cat([(cand - c) * scale[:, None], (scale * f)[:, None]], 1)  # (n, 3)
-        eye = torch.eye(3, dtype=dt, device=dev).expand(n, 3, 3)
-        sc_root = self._score(model, maps, ROOT, eye, root_cam)
-        spine = _IDX["spine"] - 1
-        sc_torso = self._score(model, maps, spine, state.rot[_IDX["spine"]].expand(n, 3, 3),
-                               root_cam)
-        match = 0.5 * (sc_root + sc_torso)
+        # The pelvis's rectangle and the torso's, carried at its last pose: one call.
+        rotation = torch.cat([torch.eye(3, dtype=dt, device=dev).expand(n, 3, 3),
+                              state.rot[_IDX["spine"]].expand(n, 3, 3)])
+        pair = model.groups.get("root")
+        if pair is None:
+            pair = model.groups["root"] = TemplateGroup(
+                (model.templates[ROOT], model.templates[_IDX["spine"] - 1]))
+        match = self._score(model, maps, pair, rotation, root_cam.repeat(2, 1)).view(2, n).mean(0)
         d2 = ((cand - pred) ** 2).sum(-1) / (sigma * 1.5) ** 2
         ds2 = ((scale - s_prev) / (s_prev * max(cfg.root_scale_search, 1e-3) * 0.5)) ** 2
         total = match - cfg.w_motion * _bounded(d2) - 0.5 * cfg.w_depth * _bounded(ds2)
@@ -429,11 +463,12 @@ class Tracker(nn.Module):
         cam[0] = root_cam[best]
         scores[0] = match[best]
 
-    def _score(self, model: TrackModel, maps: FrameMaps, rect: int, rotation: torch.Tensor,
-               origin: torch.Tensor, subset: bool = True) -> torch.Tensor:
-        """The appearance match in ``[0, 1]`` of ``M`` poses of one rectangle: ``(M,)``."""
+    def _score(self, model: TrackModel, maps: FrameMaps, rect: int | TemplateGroup,
+               rotation: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
+        """The appearance match in ``[0, 1]`` of ``M`` poses of one rectangle (or of a
+        :class:`TemplateGroup`, ``M`` in equal blocks): ``(M,)``."""
         cfg = self.config
-        tpl = model.templates[rect] if subset else model.renderer.template(rect)
+        tpl = model.templates[rect] if isinstance(rect, int) else rect
         sc = score_poses(maps, tpl, rotation, origin, model.focal_px, model.principal_px,
                          executor=self.executor if rotation.device.type == "cpu" else None)
         wsum = cfg.w_hist + cfg.w_layout + cfg.w_foreground
@@ -443,118 +478,127 @@ class Tracker(nn.Module):
         # fixed, low score, so that a limb passing behind the body may stay there.
         return app * (0.4 + 0.6 * sc.coverage) + cfg.hidden_score * (1 - sc.coverage)
 
-    def _candidates(self, model: TrackModel, state: TrackState, maps: FrameMaps, j: int,
-                    parent_uv: torch.Tensor, parent_cam: torch.Tensor, parent_rot: torch.Tensor,
-                    n: int, around: tuple[torch.Tensor, torch.Tensor] | None = None,
+    def _candidates(self, model: TrackModel, state: TrackState, maps: FrameMaps,
+                    joints: tuple[int, ...], parent_uv: torch.Tensor, parent_cam: torch.Tensor,
+                    parent_rot: torch.Tensor, n: int,
+                    around: tuple[torch.Tensor, torch.Tensor] | None = None,
                     spread: float = 0.3) -> _Placed:
-        """Draw, lift (both depth roots), pose (IK) and score candidates of joint ``j``.
+        """Draw, lift (both depth roots), pose (IK) and score candidates of ``G`` joints at once.
+
+        The joints (one, or a left / right pair such as both elbows) share their search
+        settings; each is drawn about its own parent hypotheses, and all are scored in one call.
 
         Args:
-            parent_uv, parent_cam, parent_rot: ``(B, 2)``, ``(B, 3)``, ``(B, 3, 3)``: ``B``
-                hypotheses of the parent joint (1 outside a beam).
+            joints: ``G`` joint indices.
+            parent_uv, parent_cam, parent_rot: ``(G, B, 2)``, ``(G, B, 3)``, ``(G, B, 3, 3)``:
+                ``B`` hypotheses of each joint's parent (1 outside a beam).
             n: 2D candidates per parent hypothesis.
-            around: ``(theta, ratio)`` each ``(B,)``: refine around these instead (a fine
+            around: ``(theta, ratio)`` each ``(G, B)``: refine around these instead (a fine
                 pass after a coarse one), with ``spread`` times the usual search spread.
 
         Returns:
-            :class:`_Placed` with ``M = B * 2n`` candidates ordered ``(B, root, n)``.
+            :class:`_Placed` with ``M = G * B * 2n`` candidates ordered ``(G, B, root, n)``.
         """
         cfg = self.config
-        g = state.generator
+        gen = state.generator
         dev, dt = state.uv.device, state.uv.dtype
-        name = JOINTS[j]
-        seg = j - 1
-        i = PARENTS[j]
-        b = parent_uv.shape[0]
+        name = JOINTS[joints[0]]
+        grp = _group(model, joints)
+        jt, it, segs = grp.joints, grp.parents, grp.segments
+        g, b = parent_uv.shape[:2]
         f = model.focal_px
         k = 1.0 / f
         c = torch.tensor(model.principal_px, dtype=dt, device=dev)
-        length = model.bone_lengths[seg]
+        length = model.bone_lengths[segs]                                     # (G,)
 
-        s_par = parent_cam[:, 2] / f                                          # (B,)
-        max_px = length / s_par                                               # (B,)
-        d_prev = state.uv[j] - state.uv[i]
-        d_pred = d_prev + 0.6 * (state.vel[j] - state.vel[i])
-        theta0 = torch.atan2(d_pred[1], d_pred[0])
-        theta_prev = torch.atan2(d_prev[1], d_prev[0])
-        s_prev = state.cam[i, 2] / f
-        r_prev = (torch.linalg.vector_norm(d_prev) * s_prev / length).clamp(0.02, 1.0)
-        r_pred = (torch.linalg.vector_norm(d_pred) * s_prev / length).clamp(0.02, 1.0)
+        s_par = parent_cam[..., 2] / f                                        # (G, B)
+        max_px = length[:, None] / s_par                                      # (G, B)
+        uv_j, uv_i = state.uv[jt], state.uv[it]                               # (G, 2)
+        vel_rel = state.vel[jt] - state.vel[it]
+        d_prev = uv_j - uv_i
+        d_pred = d_prev + 0.6 * vel_rel
+        theta0 = torch.atan2(d_pred[:, 1], d_pred[:, 0])                      # (G,)
+        theta_prev = torch.atan2(d_prev[:, 1], d_prev[:, 0])
+        s_prev = state.cam[it, 2] / f
+        r_prev = (torch.linalg.vector_norm(d_prev, dim=-1) * s_prev / length).clamp(0.02, 1.0)
+        r_pred = (torch.linalg.vector_norm(d_pred, dim=-1) * s_prev / length).clamp(0.02, 1.0)
         omega = torch.atan2(torch.sin(theta0 - theta_prev), torch.cos(theta0 - theta_prev)).abs()
-        weak = state.weak[j].clamp(max=6).to(dt)
+        weak = state.weak[jt].clamp(max=6).to(dt)
         sig_t = _SIGMA_THETA.get(name, _SIGMA_THETA_LIMB) * (1 + 0.5 * weak) + 0.7 * omega
         sig_r = (0.04 if name in _SIGMA_THETA else 0.12) * (1 + 0.5 * weak)
+        col = (slice(None), None, None)                                       # (G,) -> (G, 1, 1)
 
         # Mixture: around the prediction, around the last pose, and a wide share (recovery).
         n_wide = max(1, n // (16 if name in _SIGMA_THETA else 6))
         n_last = n // 5
         n_pred = n - n_wide - n_last
-        shape = (b, n)
-        z1 = torch.randn(shape, generator=g, device=dev, dtype=dt)
-        z2 = torch.randn(shape, generator=g, device=dev, dtype=dt)
-        pos = torch.arange(n, device=dev)
-        is_last = (pos >= n_pred) & (pos < n_pred + n_last)
-        is_wide = pos >= n_pred + n_last
-        t_centre = torch.where(is_last, theta_prev, theta0)
-        r_centre = torch.where(is_last, r_prev, r_pred)
-        theta = t_centre + sig_t * z1
-        ratio = r_centre + sig_r * z2
-        wide_t = theta0 + (torch.rand(shape, generator=g, device=dev, dtype=dt) * 2 - 1) * (
-            math.pi if name not in _SIGMA_THETA else 0.6)
-        wide_r = 0.25 + 0.75 * torch.rand(shape, generator=g, device=dev, dtype=dt)
-        theta = torch.where(is_wide, wide_t, theta)
-        ratio = _clamp_ratio(torch.where(is_wide, wide_r, ratio))
-        theta[:, 0], ratio[:, 0] = theta0, r_pred                            # the prediction itself
+        shape = (g, b, n)
+        z1 = torch.randn(shape, generator=gen, device=dev, dtype=dt)
+        z2 = torch.randn(shape, generator=gen, device=dev, dtype=dt)
         if around is not None:
-            theta = around[0][:, None] + spread * sig_t * z1
-            ratio = _clamp_ratio(around[1][:, None] + spread * sig_r * z2)
-            theta[:, 0], ratio[:, 0] = around
-        cand_uv = _polar(parent_uv[:, None, :], theta, ratio * max_px[:, None])   # (B, n, 2)
+            theta = around[0][..., None] + spread * sig_t[col] * z1
+            ratio = _clamp_ratio(around[1][..., None] + spread * sig_r[col] * z2)
+            theta[..., 0], ratio[..., 0] = around
+        else:
+            pos = torch.arange(n, device=dev)
+            is_last = (pos >= n_pred) & (pos < n_pred + n_last)
+            is_wide = pos >= n_pred + n_last
+            theta = torch.where(is_last, theta_prev[col], theta0[col]) + sig_t[col] * z1
+            ratio = torch.where(is_last, r_prev[col], r_pred[col]) + sig_r[col] * z2
+            wide_t = theta0[col] + (torch.rand(shape, generator=gen, device=dev, dtype=dt) * 2
+                                    - 1) * (math.pi if name not in _SIGMA_THETA else 0.6)
+            wide_r = 0.25 + 0.75 * torch.rand(shape, generator=gen, device=dev, dtype=dt)
+            theta = torch.where(is_wide, wide_t, theta)
+            ratio = _clamp_ratio(torch.where(is_wide, wide_r, ratio))
+            theta[..., 0], ratio[..., 0] = theta0[:, None], r_pred[:, None]  # the prediction
+        cand_uv = _polar(parent_uv[:, :, None, :], theta, ratio * max_px[..., None])  # (G,B,n,2)
 
-        # Both roots of eq. 3 -> (B, 2, n).
-        dz, feasible = solve_child_depth(parent_uv[:, None, :] - c, s_par[:, None], cand_uv - c,
-                                   length, k)
-        dz = dz.permute(0, 2, 1)                                              # (B, 2, n)
-        uv_c = (cand_uv - c)[:, None].expand(b, 2, n, 2)
-        z = parent_cam[:, 2, None, None] + dz
-        cam_j = torch.cat([uv_c * (z / f)[..., None], z[..., None]], -1)     # (B, 2, n, 3)
-        bone = cam_j - parent_cam[:, None, None, :]
+        # Both roots of eq. 3 -> (G, B, 2, n).
+        dz, feasible = solve_child_depth(parent_uv[:, :, None, :] - c, s_par[..., None],
+                                         cand_uv - c, length[col], k)
+        dz = dz.permute(0, 1, 3, 2)                                           # (G, B, 2, n)
+        uv_c = (cand_uv - c)[:, :, None].expand(g, b, 2, n, 2)
+        z = parent_cam[..., 2, None, None] + dz
+        cam_j = torch.cat([uv_c * (z / f)[..., None], z[..., None]], -1)     # (G, B, 2, n, 3)
+        p_cam = parent_cam[:, :, None, None, :]
+        bone = cam_j - p_cam
         # A candidate longer on the image than the bone can be (no real root) sits at the
         # vertex: pull it back to the bone's length so that every pose keeps its bone lengths
         # (the 3D output, and the BVH built from it, are then exact).
-        bone = bone * (length / torch.linalg.vector_norm(bone, dim=-1, keepdim=True)
-                       .clamp_min(1e-9))
-        cam_j = parent_cam[:, None, None, :] + bone
-        bone_par = torch.einsum("bji,brnj->brni", parent_rot, bone)           # R^T bone
-        ang, r_local = segment_ik(bone_par, REST_AXIS[seg], REST_SIGN[seg])
-        r_glob = parent_rot[:, None, None] @ r_local                          # (B, 2, n, 3, 3)
+        bone = bone * (length[:, None, None, None, None]
+                       / torch.linalg.vector_norm(bone, dim=-1, keepdim=True).clamp_min(1e-9))
+        cam_j = p_cam + bone
+        bone_par = torch.einsum("gbji,gbrnj->gbrni", parent_rot, bone)       # R^T bone
+        ang, r_local = segment_ik(bone_par, grp.axis, grp.sign)
+        r_glob = parent_rot[:, :, None, None] @ r_local                       # (G,B,2,n,3,3)
 
-        m = b * 2 * n
-        origin = parent_cam[:, None, None, :].expand(b, 2, n, 3).reshape(m, 3)
-        match = self._score(model, maps, seg, r_glob.reshape(m, 3, 3), origin)
+        m = g * b * 2 * n
+        origin = p_cam.expand(g, b, 2, n, 3).reshape(m, 3)
+        match = self._score(model, maps, grp.templates, r_glob.reshape(m, 3, 3), origin)
 
-        # Priors.
-        uv_flat = cand_uv[:, None].expand(b, 2, n, 2).reshape(m, 2)
-        pred_abs = (parent_uv + d_pred)[:, None, None, :].expand(b, 2, n, 2).reshape(m, 2)
-        sig_px = (0.2 * max_px.mean() + 1.2 * torch.linalg.vector_norm(state.vel[j] - state.vel[i])
-                  + 2.0) * (1 + 0.5 * weak)
-        d2 = ((uv_flat - pred_abs) ** 2).sum(-1) / sig_px ** 2
-        ratio_f = ratio[:, None].expand(b, 2, n).reshape(m)
-        l2 = ((ratio_f - r_pred) / (0.08 + (r_pred - r_prev).abs())) ** 2
+        # Priors (each (G, B, 2, n)).
+        uv_flat = cand_uv[:, :, None].expand(g, b, 2, n, 2)
+        pred_abs = (parent_uv + d_pred[:, None])[:, :, None, None, :]
+        sig_px = ((0.2 * max_px.mean(1) + 1.2 * torch.linalg.vector_norm(vel_rel, dim=-1) + 2.0)
+                  * (1 + 0.5 * weak))
+        d2 = ((uv_flat - pred_abs) ** 2).sum(-1) / (sig_px ** 2)[:, None, None, None]
+        ratio_f = ratio[:, :, None].expand(g, b, 2, n)
+        l2 = ((ratio_f - r_pred[:, None, None, None])
+              / (0.08 + (r_pred - r_prev).abs())[:, None, None, None]) ** 2
         # Depth carries on at its velocity, so a bone swinging through the image plane
         # (where the two roots meet) comes out on the other side, as limbs do.
-        dz_prev = state.cam[j, 2] - state.cam[i, 2]
-        dz_pred = dz_prev + 0.8 * state.dz_vel[j]
-        z2d = ((dz.reshape(m) - dz_pred) / (0.3 * length)) ** 2
-        total = (match - cfg.w_motion * _bounded(d2) - cfg.w_length * _bounded(l2)
-                 - cfg.w_depth * _bounded(z2d))
-        total = total - 0.3 * (~feasible)[:, None, :].expand(b, 2, n).reshape(m).to(dt)
+        dz_pred = state.cam[jt, 2] - state.cam[it, 2] + 0.8 * state.dz_vel[jt]
+        z2d = ((dz - dz_pred[:, None, None, None]) / (0.3 * length)[:, None, None, None]) ** 2
+        total = (match.view(g, b, 2, n) - cfg.w_motion * _bounded(d2)
+                 - cfg.w_length * _bounded(l2) - cfg.w_depth * _bounded(z2d))
+        total = total - 0.3 * (~feasible)[:, :, None, :].to(dt)
         if name in _STIFF:
-            da = ((ang.reshape(m, 3) - state.angles[seg]) / 0.12) ** 2
+            da = ((ang - state.angles[segs][:, None, None, None]) / 0.12) ** 2
             total = total - 0.1 * cfg.torso_stiffness * _bounded(da.sum(-1))
-        theta_f = theta[:, None].expand(b, 2, n).reshape(m)
-        return _Placed(uv_flat, cam_j.reshape(m, 3), r_glob.reshape(m, 3, 3), ang.reshape(m, 3),
-                       total, match, theta_f, ratio_f)
+        theta_f = theta[:, :, None].expand(g, b, 2, n)
+        return _Placed(uv_flat.reshape(m, 2), cam_j.reshape(m, 3), r_glob.reshape(m, 3, 3),
+                       ang.reshape(m, 3), total.reshape(m), match, theta_f.reshape(m),
+                       ratio_f.reshape(m))
 
     @staticmethod
     def _split(n: int) -> tuple[int, int]:
@@ -562,84 +606,105 @@ class Tracker(nn.Module):
         fine = max(4, int(round(0.35 * n)))
         return max(4, n - fine), fine
 
-    def _track_chain(self, model, state, maps, chain: tuple[int, ...], uv, cam, rot, angles,
-                     scores) -> torch.Tensor:
-        """A limb chain by beam search: the joints' poses that score best together.
+    def _track_chains(self, model, state, maps, chains: tuple[tuple[int, ...], ...], uv, cam,
+                      rot, angles, scores) -> torch.Tensor:
+        """``G`` limb chains at once (one, or a right / left pair), each by beam search: the
+        joints' poses that score best together.
 
-        Each level keeps ``beam`` hypotheses (with back-pointers); every hypothesis gets an
-        equal share of the level's candidates. After the best path is chosen, each joint is
-        refined in turn around its choice, its parent fixed. Returns the chain's summed score.
+        Each level keeps ``beam`` hypotheses per chain (with back-pointers); every hypothesis
+        gets an equal share of the level's candidates. After the best path is chosen, each
+        joint is refined in turn around its choice, its parent fixed. The chains of a pair are
+        scored in the same calls but do not see each other: ``maps`` then holds one depth map
+        per chain (:meth:`FrameMaps.with_group_depths`). Returns each chain's summed score,
+        ``(G,)``.
         """
         cfg = self.config
         n_coarse, n_fine = self._split(cfg.candidates)
-        i = PARENTS[chain[0]]
-        chain_total = uv.new_zeros(())
-        hyp = _Placed(uv[i][None], cam[i][None], rot[i][None], angles.new_zeros(1, 3),
-                      uv.new_zeros(1), uv.new_zeros(1), uv.new_zeros(1), uv.new_zeros(1))
-        acc = uv.new_zeros(1)                       # (B,) summed score of each hypothesis
+        g = len(chains)
+        parents = [PARENTS[chain[0]] for chain in chains]
+        chain_total = uv.new_zeros(g)
+        zeros = uv.new_zeros(g)
+        hyp = _Placed(uv[parents], cam[parents], rot[parents], angles.new_zeros(g, 3),
+                      zeros, zeros, zeros, zeros)
+        acc = uv.new_zeros(g, 1)                    # (G, B) summed score of each hypothesis
+        offsets = torch.arange(g, device=uv.device)[:, None]
         levels, tops, backs = [], [], []
-        for depth, j in enumerate(chain):
-            b = acc.shape[0]
-            placed = self._candidates(model, state, maps, j, hyp.uv, hyp.cam, hyp.rot,
+        for depth, joints in enumerate(zip(*chains)):
+            b = acc.shape[1]
+            placed = self._candidates(model, state, maps, joints, hyp.uv.view(g, b, 2),
+                                      hyp.cam.view(g, b, 3), hyp.rot.view(g, b, 3, 3),
                                       max(8, n_coarse // b))
-            per = placed.total.shape[0] // b
-            total = acc.repeat_interleave(per) + placed.total                # (B * per,)
-            keep = 1 if depth == len(chain) - 1 else min(cfg.beam, total.shape[0])
-            top = torch.topk(total, keep).indices
+            per = placed.total.shape[0] // (g * b)
+            total = acc.repeat_interleave(per, 1) + placed.total.view(g, b * per)  # (G, B per)
+            keep = 1 if depth == len(chains[0]) - 1 else min(cfg.beam, total.shape[1])
+            top = torch.topk(total, keep, dim=1).indices                      # (G, keep)
+            flat = top + offsets * (b * per)        # rows of ``placed``
             levels.append(placed)
-            tops.append(top)
+            tops.append(flat)
             backs.append(top // per)                # each kept one's parent hypothesis
-            hyp, acc = placed.pick(top), total[top]
-        # Back-track the best path from the single survivor of the last level.
-        chosen = [None] * len(chain)
-        k = torch.zeros(1, dtype=torch.long, device=uv.device)
-        for depth in range(len(chain) - 1, -1, -1):
-            chosen[depth] = levels[depth].pick(tops[depth][k])
-            k = backs[depth][k]
-        for depth, j in enumerate(chain):
-            p = PARENTS[j]
-            best = chosen[depth]
+            hyp, acc = placed.pick(flat.reshape(-1)), total.gather(1, top)
+        # Back-track the best path of each chain from the single survivor of its last level.
+        chosen = [None] * len(chains[0])
+        k = torch.zeros(g, 1, dtype=torch.long, device=uv.device)
+        for depth in range(len(chosen) - 1, -1, -1):
+            chosen[depth] = levels[depth].pick(tops[depth].gather(1, k).reshape(-1))
+            k = backs[depth].gather(1, k)
+        for depth, joints in enumerate(zip(*chains)):
+            par = [PARENTS[j] for j in joints]
+            best = chosen[depth]                    # (G,) rows
             if depth > 0:
                 # Re-express the choice about the (refined) parent, then refine.
-                d = best.uv - uv[p]
-                around = (torch.atan2(d[:, 1], d[:, 0]), best.ratio)
+                d = best.uv - uv[par]
+                around = (torch.atan2(d[:, 1], d[:, 0])[:, None], best.ratio[:, None])
             else:
-                around = (best.theta, best.ratio)
-            fine = self._candidates(model, state, maps, j, uv[p][None], cam[p][None],
-                                    rot[p][None], n_fine, around=around)
-            placed = fine if depth > 0 else _Placed.cat(best, fine)
-            k = int(torch.argmax(placed.total))
-            chain_total = chain_total + placed.total[k]
-            self._commit(model, maps, j, placed, k, uv, cam, rot, angles, scores)
+                around = (best.theta[:, None], best.ratio[:, None])
+            fine = self._candidates(model, state, maps, joints, uv[par][:, None],
+                                    cam[par][:, None], rot[par][:, None], n_fine,
+                                    around=around)
+            totals = fine.total.view(g, -1)
+            pick = torch.argmax(totals, 1)
+            best_total = totals.gather(1, pick[:, None])[:, 0]
+            if depth == 0:                          # the coarse choice competes too
+                take_coarse = best.total >= best_total
+                best_total = torch.where(take_coarse, best.total, best_total)
+            chain_total = chain_total + best_total
+            rows = (pick + offsets[:, 0] * totals.shape[1]).tolist()
+            coarse = take_coarse.tolist() if depth == 0 else [False] * g
+            for gi, j in enumerate(joints):
+                source, row = (best, gi) if coarse[gi] else (fine, rows[gi])
+                self._commit(model, maps.group_depth(gi) if g > 1 else maps, j, source, row,
+                             uv, cam, rot, angles, scores)
         return chain_total
 
     def _track_pair(self, model, state, maps, right: tuple[int, ...], left: tuple[int, ...],
                     uv, cam, rot, angles, scores) -> None:
-        """Both arms (or legs): each placed without seeing the other, then, where the two
-        claim the same pixels (limbs of one colour swapping or collapsing onto one another),
-        the better of "keep the right, re-place the left on its claims" and the converse."""
+        """Both arms (or legs): both placed in the same calls, each without seeing the other;
+        then, where the two claim the same pixels (limbs of one colour swapping or collapsing
+        onto one another), the better of "keep the right, re-place the left on its claims" and
+        the converse."""
         pose = (uv, cam, rot, angles, scores)
-        base = maps.depth.clone()
-        t_r = self._track_chain(model, state, maps, right, *pose)
-        after_r = maps.depth.clone()
-        pose_r = [t.clone() for t in pose]
-        maps.depth.copy_(base)
-        t_l = self._track_chain(model, state, maps, left, *pose)
-        only_r, only_l = after_r < base, maps.depth < base
+        base = maps.depth
+        pair = maps.with_group_depths(2)
+        totals = self._track_chains(model, state, pair, (right, left), *pose)
+        after_r, after_l = pair.group_depth(0).depth, pair.group_depth(1).depth
+        only_r, only_l = after_r < base, after_l < base
         overlap = float((only_r & only_l).sum())
         if overlap <= 0.2 * max(1.0, float(torch.minimum(only_r.sum(), only_l.sum()))):
-            torch.minimum(maps.depth, after_r, out=maps.depth)
+            torch.minimum(after_l, after_r, out=maps.depth)
             return
+        t_r, t_l = totals.tolist()
+        pose_both = [t.clone() for t in pose]
         # Option A: keep the left, re-place the right where the left is not.
-        t_a = t_l + self._track_chain(model, state, maps, right, *pose)
+        maps.depth.copy_(after_l)
+        t_a = t_l + float(self._track_chains(model, state, maps, (right,), *pose)[0])
         pose_a = [t.clone() for t in pose]
         depth_a = maps.depth.clone()
         # Option B: keep the right, re-place the left where the right is not.
-        for t, saved in zip(pose, pose_r):
+        for t, saved in zip(pose, pose_both):
             t.copy_(saved)
         maps.depth.copy_(after_r)
-        t_b = t_r + self._track_chain(model, state, maps, left, *pose)
-        if float(t_a) > float(t_b):
+        t_b = t_r + float(self._track_chains(model, state, maps, (left,), *pose)[0])
+        if t_a > t_b:
             for t, saved in zip(pose, pose_a):
                 t.copy_(saved)
             maps.depth.copy_(depth_a)
