@@ -3,6 +3,7 @@
 
 candidates: 512              # 2D candidate positions per joint and frame
 root_candidates: 256         # candidates for the pelvis (translation and scale)
+torso_share: 0.4             # share of candidates for spine, neck, head, shoulders and hips (searched narrowly)
 beam: 2                      # hypotheses kept per level of a limb chain (shoulder->elbow->wrist)
 template_pixels: 384         # cardboard pixels stored per segment
 eval_pixels: 256             # of them, scored per candidate (a fixed random subset)

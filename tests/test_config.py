@@ -27,6 +27,7 @@ def test_overrides_and_file(tmp_path):
     ("candidates: many\n", "candidates must be int"),
     ("candidates: 0\n", "at least 1"),
     ("eval_pixels: 999\n", "cannot exceed"),
+    ("torso_share: 0.0\n", "torso_share must be above 0"),
     ("[1, 2\n", "not valid YAML"),
 ])
 def test_bad_config_is_one_line_user_error(tmp_path, text, message):

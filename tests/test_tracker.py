@@ -166,3 +166,14 @@ def test_a_hidden_share_scores_hidden_score(sequence):
     torch.testing.assert_close(m1 - m0, 0.2 * (1 - cover))
     torch.testing.assert_close(m1[seen], m0[seen])
     torch.testing.assert_close(m1[hidden] - m0[hidden], torch.full_like(m1[hidden], 0.2))
+
+
+def test_torso_joints_draw_their_share_of_the_candidates():
+    """Coarse + fine counts: limbs get ``candidates``, the narrowly searched torso joints
+    ``torso_share`` of them (never fewer than 12)."""
+    from torchtrack.tracker import Tracker
+    tracker = Tracker(TrackerConfig(candidates=200, torso_share=0.4))
+    assert sum(tracker._counts("r_elbow")) == 200 and sum(tracker._counts("l_ankle")) == 200
+    for name in ("spine", "neck", "head", "r_shoulder", "l_hip"):
+        assert sum(tracker._counts(name)) == 80
+    assert sum(Tracker(TrackerConfig(candidates=16, torso_share=0.1))._counts("neck")) == 12

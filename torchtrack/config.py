@@ -27,6 +27,7 @@ class TrackerConfig:
     """
     candidates: int = 512           # 2D candidate positions per joint and frame
     root_candidates: int = 256      # candidates for the pelvis (translation and scale)
+    torso_share: float = 0.4        # share of candidates for spine, neck, head, shoulders and hips (searched narrowly)
     beam: int = 2                   # hypotheses kept per level of a limb chain (shoulder->elbow->wrist)
     template_pixels: int = 384      # cardboard pixels stored per segment
     eval_pixels: int = 256          # of them, scored per candidate (a fixed random subset)
@@ -87,6 +88,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
                         f"({cfg.template_pixels})")
     if not 1.0 < cfg.fov_deg < 170.0:
         raise UserError(f"{source}: fov_deg must be between 1 and 170 degrees")
+    if not 0.0 < cfg.torso_share <= 1.0:
+        raise UserError(f"{source}: torso_share must be above 0 and at most 1")
     if not 0.0 <= cfg.hidden_score <= 1.0:
         raise UserError(f"{source}: hidden_score must be between 0 and 1")
     if cfg.threads < 0:

@@ -399,9 +399,9 @@ class Tracker(nn.Module):
         scores = state.scores.clone()
 
         self._track_root(model, state, maps, uv, cam, rot, scores)
-        n_coarse, n_fine = self._split(self.config.candidates)
         for name in TORSO_ORDER:
             j = _IDX[name]
+            n_coarse, n_fine = self._counts(name)
             i = PARENTS[j]
             parent = (uv[i][None, None], cam[i][None, None], rot[i][None, None])
             placed = self._candidates(model, state, maps, (j,), *parent, n_coarse)
@@ -600,9 +600,13 @@ class Tracker(nn.Module):
                        ang.reshape(m, 3), total.reshape(m), match, theta_f.reshape(m),
                        ratio_f.reshape(m))
 
-    @staticmethod
-    def _split(n: int) -> tuple[int, int]:
-        """Candidates of the coarse pass and of the fine pass around its best."""
+    def _counts(self, name: str) -> tuple[int, int]:
+        """Candidates of joint ``name``'s coarse pass and of the fine pass around its best.
+        The torso's joints (spine, neck, head, shoulders, hips), searched over a narrow range,
+        get ``torso_share`` of ``candidates``."""
+        n = self.config.candidates
+        if name in _SIGMA_THETA:
+            n = max(12, int(round(n * self.config.torso_share)))
         fine = max(4, int(round(0.35 * n)))
         return max(4, n - fine), fine
 
@@ -619,7 +623,6 @@ class Tracker(nn.Module):
         ``(G,)``.
         """
         cfg = self.config
-        n_coarse, n_fine = self._split(cfg.candidates)
         g = len(chains)
         parents = [PARENTS[chain[0]] for chain in chains]
         chain_total = uv.new_zeros(g)
@@ -631,6 +634,7 @@ class Tracker(nn.Module):
         levels, tops, backs = [], [], []
         for depth, joints in enumerate(zip(*chains)):
             b = acc.shape[1]
+            n_coarse = self._counts(JOINTS[joints[0]])[0]
             placed = self._candidates(model, state, maps, joints, hyp.uv.view(g, b, 2),
                                       hyp.cam.view(g, b, 3), hyp.rot.view(g, b, 3, 3),
                                       max(8, n_coarse // b))
@@ -659,7 +663,8 @@ class Tracker(nn.Module):
             else:
                 around = (best.theta[:, None], best.ratio[:, None])
             fine = self._candidates(model, state, maps, joints, uv[par][:, None],
-                                    cam[par][:, None], rot[par][:, None], n_fine,
+                                    cam[par][:, None], rot[par][:, None],
+                                    self._counts(JOINTS[joints[0]])[1],
                                     around=around)
             totals = fine.total.view(g, -1)
             pick = torch.argmax(totals, 1)
