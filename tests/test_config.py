@@ -28,6 +28,7 @@ def test_overrides_and_file(tmp_path):
     ("candidates: 0\n", "at least 1"),
     ("eval_pixels: 999\n", "cannot exceed"),
     ("torso_share: 0.0\n", "torso_share must be above 0"),
+    ("leg_restart: 1.5\n", "leg_restart must be between"),
     ("[1, 2\n", "not valid YAML"),
 ])
 def test_bad_config_is_one_line_user_error(tmp_path, text, message):

@@ -28,12 +28,14 @@ TINY = TrackerConfig(candidates=16, root_candidates=16, beam=2, template_pixels=
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
+SEQUENCE = SynthOptions(size=(320, 240), length=30, rest_frames=2, blend_frames=6, speed=0.5,
+                        keep_depth_motion=False)
+
+
 @pytest.fixture(scope="session")
 def sequence(tmp_path_factory) -> dict:
     seq = tmp_path_factory.mktemp("tracker") / "seq"
-    render_sequence(DEMO_BVH, seq, SynthOptions(size=(320, 240), length=30, rest_frames=2,
-                                                blend_frames=6, speed=0.5,
-                                                keep_depth_motion=False), progress=False)
+    render_sequence(DEMO_BVH, seq, SEQUENCE, progress=False)
     reader = VideoReader(seq / "video.mp4")
     frames = [img for _, img in reader.frames()]
     return {"frames": frames, "ann": load_init(seq / "INIT.json", reader.size),
@@ -177,3 +179,51 @@ def test_torso_joints_draw_their_share_of_the_candidates():
     for name in ("spine", "neck", "head", "r_shoulder", "l_hip"):
         assert sum(tracker._counts(name)) == 80
     assert sum(Tracker(TrackerConfig(candidates=16, torso_share=0.1))._counts("neck")) == 12
+
+
+def test_legs_folded_onto_the_hips_come_back(sequence):
+    """Self-recovery: legs folded up level with the hips (thigh out, shin back, as lost legs
+    were seen on the suite's kick) match their colours about as well as legs in place; with
+    a background model that knows the floor behind them, the leg restart puts them back."""
+    from dataclasses import replace
+
+    from torchtrack.bvh import load_bvh
+    from torchtrack.synth import make_background, motion_from_bvh
+
+    motion = motion_from_bvh(load_bvh(DEMO_BVH), SEQUENCE)
+    background = make_background(SEQUENCE.background, SEQUENCE.size, SEQUENCE.seed,
+                                 motion.focal_px, motion.principal_px, motion.ground_y,
+                                 float(motion.joints_cam[0, 0, 2]))
+    gt = sequence["gt"].joints2d
+    legs = [JOINTS.index(n) for n in ("r_knee", "r_ankle", "l_knee", "l_ankle")]
+    frames = sequence["frames"]
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], RECOVERY)
+    errors = {}
+    for restart in (0.35, 0.0):
+        tracker = build_tracker(RECOVERY.replace(leg_restart=restart))
+        model, state = tracker.initialise(frames[0], sequence["ann"], focal)
+        for frame in frames[1:10]:
+            state = tracker.step(model, state, frame)
+        cam = state.cam.clone()
+        for side, out in (("r", -1.0), ("l", 1.0)):
+            hip, knee, ankle = (JOINTS.index(f"{side}_{n}") for n in ("hip", "knee", "ankle"))
+            thigh, shin = (float(model.bone_lengths[j - 1]) for j in (knee, ankle))
+            cam[knee] = cam[hip] + torch.tensor([out * thigh, 0.0, 0.0])
+            cam[ankle] = cam[knee] - torch.tensor([out * shin, 0.0, 0.0])
+        c = torch.tensor(model.principal_px)
+        uv = cam[:, :2] / cam[:, 2:] * model.focal_px + c
+        assert np.linalg.norm(uv[legs].numpy() - gt[9, legs], axis=-1).mean() > 30
+        state = replace(state, uv=uv, cam=cam, vel=torch.zeros_like(uv),
+                        dz_vel=torch.zeros_like(state.dz_vel),
+                        background=torch.from_numpy(background).float(),
+                        bg_known=torch.ones(background.shape[:2], dtype=torch.bool))
+        for frame in frames[10:16]:
+            state = tracker.step(model, state, frame)
+        errors[restart] = np.linalg.norm(state.uv[legs].numpy() - gt[15, legs], axis=-1).mean()
+        if restart:
+            assert tracker.restarts["kept"] >= 1 and tracker.restarts["tried"] >= 1
+        else:
+            assert tracker.restarts == {"tried": 0, "kept": 0}
+    # Back within a few pixels (this clip's legs are 6.7 px off at frame 15 without the fold),
+    # where without the restart they stay folded.
+    assert errors[0.35] < 10.0 and errors[0.35] < 0.5 * errors[0.0], errors

@@ -41,6 +41,7 @@ class TrackerConfig:
     w_length: float = 0.6           # prior on changes of a limb's 2D foreshortening between frames
     w_depth: float = 0.2            # continuity of each bone's depth between frames
     torso_stiffness: float = 4.0    # how strongly neck / shoulders / hips keep their torso pose
+    leg_restart: float = 0.35       # unexplained share of the foreground below the pelvis that makes the legs be tried again from the annotated pose (0: never)
     foreground: bool = True         # use a static-camera background model to weight pixels
     smooth: int = 5                 # centred moving-average window applied to the output (0: off)
     seed: int = 0
@@ -88,6 +89,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
                         f"({cfg.template_pixels})")
     if not 1.0 < cfg.fov_deg < 170.0:
         raise UserError(f"{source}: fov_deg must be between 1 and 170 degrees")
+    if not 0.0 <= cfg.leg_restart <= 1.0:
+        raise UserError(f"{source}: leg_restart must be between 0 (never) and 1")
     if not 0.0 < cfg.torso_share <= 1.0:
         raise UserError(f"{source}: torso_share must be above 0 and at most 1")
     if not 0.0 <= cfg.hidden_score <= 1.0:

@@ -62,6 +62,10 @@ _SIGMA_THETA = {"spine": 0.06, "neck": 0.05, "head": 0.08, "r_shoulder": 0.05,
 _SIGMA_THETA_LIMB = 0.22
 # Torso parts whose Euler angles are held near their last value (stiffness prior).
 _STIFF = {"neck", "r_shoulder", "l_shoulder"}
+_ARMS = tuple(tuple(_IDX[n] for n in chain) for chain in CHAINS[:2])
+_LEGS = tuple(tuple(_IDX[n] for n in chain) for chain in CHAINS[2:])
+_EXPLAIN_WEIGHT = 2.0   # leg restart: worth of explaining all foreground below the pelvis,
+#                         against the six leg joints' summed match
 _OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only this much nearer
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
@@ -257,6 +261,7 @@ class Tracker(nn.Module):
         self.executor = executor
         self.skeleton = skeleton if skeleton is not None else SkeletonFK()
         self.histogram = histogram if histogram is not None else HistogramBhattacharyya()
+        self.restarts = {"tried": 0, "kept": 0}      # leg restarts (see _restart_legs)
         self.register_buffer("rest_axis", torch.tensor(REST_AXIS), persistent=False)
         self.register_buffer("rest_sign", torch.tensor(REST_SIGN), persistent=False)
 
@@ -411,9 +416,12 @@ class Tracker(nn.Module):
             placed = _Placed.cat(best, fine)
             self._commit(model, maps, j, placed, int(torch.argmax(placed.total)), uv, cam, rot,
                          angles, scores)
-        for right, left in ((CHAINS[0], CHAINS[1]), (CHAINS[2], CHAINS[3])):
-            self._track_pair(model, state, maps, tuple(_IDX[n] for n in right),
-                             tuple(_IDX[n] for n in left), uv, cam, rot, angles, scores)
+        pose = (uv, cam, rot, angles, scores)
+        self._track_pair(model, state, maps, _ARMS[0], _ARMS[1], *pose)
+        before_legs = maps.depth.clone() if fg is not None and self.config.leg_restart else None
+        self._track_pair(model, state, maps, _LEGS[0], _LEGS[1], *pose)
+        if before_legs is not None:
+            self._restart_legs(model, state, maps, fg, before_legs, *pose)
 
         vel = uv - state.uv
         parents = torch.tensor((0,) + PARENTS[1:], device=device)
@@ -713,6 +721,71 @@ class Tracker(nn.Module):
             for t, saved in zip(pose, pose_a):
                 t.copy_(saved)
             maps.depth.copy_(depth_a)
+
+    def _unexplained_below_pelvis(self, model: TrackModel, maps: FrameMaps, fg: torch.Tensor,
+                                  uv: torch.Tensor, cam: torch.Tensor) -> tuple[float, float]:
+        """``(foreground, the share no placed segment explains)`` in the box the legs can
+        reach below the pelvis (one leg's length down and to either side).
+
+        Foreground is counted as ``2 p - 1`` of the probability ``p`` where above one half:
+        where the background was never seen (``p = 0.5``) there is no evidence either way.
+        """
+        height, width = fg.shape
+        reach = (float(model.bone_lengths[[j - 1 for j in _LEGS[0][1:]]].sum())
+                 * model.focal_px / float(cam[0, 2]))
+        u, v = uv[0].tolist()
+        x0, x1 = max(0, int(u - reach)), min(width, int(u + reach) + 1)
+        y0, y1 = max(0, int(v)), min(height, int(v + 1.1 * reach) + 1)
+        box = (fg[y0:y1, x0:x1] * 2 - 1).clamp_min_(0)
+        placed = torch.isfinite(maps.depth.view(height + 2, width + 2)[1 + y0:1 + y1,
+                                                                         1 + x0:1 + x1])
+        total = float(box.sum())
+        return total, float(box.masked_fill_(placed, 0).sum()) / max(total, 1e-9)
+
+    def _restart_legs(self, model: TrackModel, state: TrackState, maps: FrameMaps,
+                      fg: torch.Tensor, before: torch.Tensor, uv, cam, rot, angles,
+                      scores) -> None:
+        """Self-recovery of the legs: where they leave at least ``leg_restart`` of the
+        foreground below the pelvis unexplained, place them again as if the last frame had
+        shown them as annotated (hanging from this frame's pelvis, at rest), and keep whichever
+        placement scores better, counting the six joints' match plus ``_EXPLAIN_WEIGHT`` times
+        the share of that foreground explained.
+
+        Legs folded up against the hips, or both lying on one leg, match their own colours as
+        well as legs in the right place (measured on kick: within 0.05 per joint), and the
+        motion priors hold them there; only what they leave unexplained tells them apart.
+        ``before``: the depth map as it was before the legs were placed.
+        """
+        total, left = self._unexplained_below_pelvis(model, maps, fg, uv, cam)
+        if total <= 0 or left < self.config.leg_restart:
+            return
+        self.restarts["tried"] += 1
+        joints = list(_LEGS[0] + _LEGS[1])
+        kept = float(scores[joints].sum()) + _EXPLAIN_WEIGHT * (1 - left)
+        pose = (uv, cam, rot, angles, scores)
+        saved = [t.clone() for t in pose]
+        saved_depth = maps.depth.clone()
+        # The rest pose about this frame's pelvis, at its depth, still.
+        offsets = model.init_uv[joints] - model.init_uv[0]                   # (6, 2) pixels
+        s_now = float(cam[0, 2]) / model.focal_px
+        rest_uv, rest_cam = state.uv.clone(), state.cam.clone()
+        rest_uv[0], rest_cam[0] = uv[0], cam[0]
+        rest_uv[joints] = uv[0] + offsets * (model.root_scale / s_now)
+        rest_cam[joints] = cam[0] + torch.cat([offsets * model.root_scale,
+                                               offsets.new_zeros(len(joints), 1)], 1)
+        still = [0] + joints
+        vel, dz_vel, weak = state.vel.clone(), state.dz_vel.clone(), state.weak.clone()
+        vel[still], dz_vel[still], weak[joints] = 0, 0, 0
+        rest = replace(state, uv=rest_uv, cam=rest_cam, vel=vel, dz_vel=dz_vel, weak=weak)
+        maps.depth.copy_(before)
+        self._track_pair(model, rest, maps, _LEGS[0], _LEGS[1], *pose)
+        _, left_again = self._unexplained_below_pelvis(model, maps, fg, uv, cam)
+        if float(scores[joints].sum()) + _EXPLAIN_WEIGHT * (1 - left_again) > kept:
+            self.restarts["kept"] += 1
+            return
+        for t, old in zip(pose, saved):
+            t.copy_(old)
+        maps.depth.copy_(saved_depth)
 
     def _commit(self, model, maps, j: int, placed: _Placed, best: int, uv, cam, rot, angles,
                 scores) -> None:
