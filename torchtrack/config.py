@@ -42,6 +42,7 @@ class TrackerConfig:
     w_depth: float = 0.2            # continuity of each bone's depth between frames
     torso_stiffness: float = 4.0    # how strongly neck / shoulders / hips keep their torso pose
     leg_restart: float = 0.35       # unexplained share of the foreground below the pelvis that makes the legs be tried again from the annotated pose (0: never)
+    leg_restart_every: int = 3      # frames between those checks (a lost leg stays lost for many frames)
     foreground: bool = True         # use a static-camera background model to weight pixels
     smooth: int = 5                 # centred moving-average window applied to the output (0: off)
     seed: int = 0
@@ -81,7 +82,8 @@ def config_from_dict(data: dict, base: TrackerConfig | None = None, source: str 
 
 
 def _check(cfg: TrackerConfig, source: str) -> None:
-    for name in ("candidates", "root_candidates", "beam", "template_pixels", "eval_pixels"):
+    for name in ("candidates", "root_candidates", "beam", "template_pixels", "eval_pixels",
+                 "leg_restart_every"):
         if getattr(cfg, name) < 1:
             raise UserError(f"{source}: {name} must be at least 1")
     if cfg.eval_pixels > cfg.template_pixels:

@@ -418,7 +418,10 @@ class Tracker(nn.Module):
                          angles, scores)
         pose = (uv, cam, rot, angles, scores)
         self._track_pair(model, state, maps, _ARMS[0], _ARMS[1], *pose)
-        before_legs = maps.depth.clone() if fg is not None and self.config.leg_restart else None
+        cfg = self.config
+        restart = (fg is not None and cfg.leg_restart > 0
+                   and (state.frame + 1) % cfg.leg_restart_every == 0)
+        before_legs = maps.depth.clone() if restart else None
         self._track_pair(model, state, maps, _LEGS[0], _LEGS[1], *pose)
         if before_legs is not None:
             self._restart_legs(model, state, maps, fg, before_legs, *pose)
@@ -745,11 +748,11 @@ class Tracker(nn.Module):
     def _restart_legs(self, model: TrackModel, state: TrackState, maps: FrameMaps,
                       fg: torch.Tensor, before: torch.Tensor, uv, cam, rot, angles,
                       scores) -> None:
-        """Self-recovery of the legs: where they leave at least ``leg_restart`` of the
-        foreground below the pelvis unexplained, place them again as if the last frame had
-        shown them as annotated (hanging from this frame's pelvis, at rest), and keep whichever
-        placement scores better, counting the six joints' match plus ``_EXPLAIN_WEIGHT`` times
-        the share of that foreground explained.
+        """Self-recovery of the legs (every ``leg_restart_every`` frames): where they leave
+        at least ``leg_restart`` of the foreground below the pelvis unexplained, place them
+        again as if the last frame had shown them as annotated (hanging from this frame's
+        pelvis, at rest), and keep whichever placement scores better, counting the six
+        joints' match plus ``_EXPLAIN_WEIGHT`` times the share of that foreground explained.
 
         Legs folded up against the hips, or both lying on one leg, match their own colours as
         well as legs in the right place (measured on kick: within 0.05 per joint), and the
