@@ -200,7 +200,7 @@ def test_legs_folded_onto_the_hips_come_back(sequence):
     focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], RECOVERY)
     errors = {}
     for restart, fold in ((0.35, False), (0.35, True), (0.0, True)):
-        tracker = build_tracker(RECOVERY.replace(leg_restart=restart))
+        tracker = build_tracker(RECOVERY.replace(leg_restart=restart, arm_restart=0.0))
         model, state = tracker.initialise(frames[0], sequence["ann"], focal)
         for frame in frames[1:10]:
             state = tracker.step(model, state, frame)
@@ -225,9 +225,10 @@ def test_legs_folded_onto_the_hips_come_back(sequence):
         errors[restart, fold] = np.linalg.norm(state.uv[legs].numpy() - gt[18, legs],
                                                axis=-1).mean()
         if fold and restart:
-            assert tracker.restarts["kept"] >= 1 and tracker.restarts["tried"] >= 1
+            assert tracker.restarts["legs"]["kept"] >= 1
         if not restart:
-            assert tracker.restarts == {"tried": 0, "kept": 0}
+            assert tracker.restarts["legs"] == {"tried": 0, "kept": 0}
+        assert tracker.restarts["arms"] == {"tried": 0, "kept": 0}
     # Back on the legs (measured: 10.8 px at frame 18, against 5.2 px for legs never folded
     # and 39.6 px without the restart, where they stay folded).
     assert errors[0.35, True] < 15.0 and errors[0.35, False] < 10.0, errors

@@ -42,7 +42,8 @@ class TrackerConfig:
     w_depth: float = 0.2            # continuity of each bone's depth between frames
     torso_stiffness: float = 4.0    # how strongly neck / shoulders / hips keep their torso pose
     leg_restart: float = 0.35       # unexplained share of the foreground below the pelvis that makes the legs be tried again from the annotated pose (0: never)
-    leg_restart_every: int = 3      # frames between those checks (a lost leg stays lost for many frames)
+    arm_restart: float = 0.0        # the same for the arms, in the box they can reach beside the torso (0: never; measured neutral)
+    restart_every: int = 3          # frames between those checks (a lost limb stays lost for many frames)
     foreground: bool = True         # use a static-camera background model to weight pixels
     smooth: int = 5                 # centred moving-average window applied to the output (0: off)
     seed: int = 0
@@ -83,7 +84,7 @@ def config_from_dict(data: dict, base: TrackerConfig | None = None, source: str 
 
 def _check(cfg: TrackerConfig, source: str) -> None:
     for name in ("candidates", "root_candidates", "beam", "template_pixels", "eval_pixels",
-                 "leg_restart_every"):
+                 "restart_every"):
         if getattr(cfg, name) < 1:
             raise UserError(f"{source}: {name} must be at least 1")
     if cfg.eval_pixels > cfg.template_pixels:
@@ -91,8 +92,9 @@ def _check(cfg: TrackerConfig, source: str) -> None:
                         f"({cfg.template_pixels})")
     if not 1.0 < cfg.fov_deg < 170.0:
         raise UserError(f"{source}: fov_deg must be between 1 and 170 degrees")
-    if not 0.0 <= cfg.leg_restart <= 1.0:
-        raise UserError(f"{source}: leg_restart must be between 0 (never) and 1")
+    for name in ("leg_restart", "arm_restart"):
+        if not 0.0 <= getattr(cfg, name) <= 1.0:
+            raise UserError(f"{source}: {name} must be between 0 (never) and 1")
     if not 0.0 < cfg.torso_share <= 1.0:
         raise UserError(f"{source}: torso_share must be above 0 and at most 1")
     if not 0.0 <= cfg.hidden_score <= 1.0:

@@ -495,7 +495,7 @@ def track_video(video: str | os.PathLike, init: str | os.PathLike | Annotation |
         fps = steps / elapsed if steps and elapsed > 0 else 0.0
         write_meta(status=status, message=message, last_frame=last,
                    frames_tracked=int(last - start + 1), resumed_from=resumed_from,
-                   leg_restarts=dict(tracker.restarts),
+                   restarts={k: dict(v) for k, v in tracker.restarts.items()},
                    **({"fps_achieved": round(fps, 2)} if steps else {}))
     if message:
         print(f"warning: {message}" if status == "stopped" else message, file=log)

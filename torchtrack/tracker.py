@@ -64,8 +64,9 @@ _SIGMA_THETA_LIMB = 0.22
 _STIFF = {"neck", "r_shoulder", "l_shoulder"}
 _ARMS = tuple(tuple(_IDX[n] for n in chain) for chain in CHAINS[:2])
 _LEGS = tuple(tuple(_IDX[n] for n in chain) for chain in CHAINS[2:])
-_EXPLAIN_WEIGHT = 2.0   # leg restart: worth of explaining all foreground below the pelvis,
-#                         against the six leg joints' summed match
+_EXPLAIN_WEIGHT = 2.0   # restarts: worth of explaining all the foreground a pair can reach,
+#                         against the pair's six joints' summed match
+_RESTART_CENTRE = {"legs": 0, "arms": _IDX["neck"]}
 _OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only this much nearer
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
@@ -261,7 +262,8 @@ class Tracker(nn.Module):
         self.executor = executor
         self.skeleton = skeleton if skeleton is not None else SkeletonFK()
         self.histogram = histogram if histogram is not None else HistogramBhattacharyya()
-        self.restarts = {"tried": 0, "kept": 0}      # leg restarts (see _restart_legs)
+        # Restarts tried and kept (see _restart), per pair of limbs.
+        self.restarts = {part: {"tried": 0, "kept": 0} for part in ("legs", "arms")}
         self.register_buffer("rest_axis", torch.tensor(REST_AXIS), persistent=False)
         self.register_buffer("rest_sign", torch.tensor(REST_SIGN), persistent=False)
 
@@ -417,14 +419,16 @@ class Tracker(nn.Module):
             self._commit(model, maps, j, placed, int(torch.argmax(placed.total)), uv, cam, rot,
                          angles, scores)
         pose = (uv, cam, rot, angles, scores)
-        self._track_pair(model, state, maps, _ARMS[0], _ARMS[1], *pose)
+        # Restarts (see _restart): the arms one frame after the legs, to spread the cost.
         cfg = self.config
-        restart = (fg is not None and cfg.leg_restart > 0
-                   and (state.frame + 1) % cfg.leg_restart_every == 0)
-        before_legs = maps.depth.clone() if restart else None
-        self._track_pair(model, state, maps, _LEGS[0], _LEGS[1], *pose)
-        if before_legs is not None:
-            self._restart_legs(model, state, maps, fg, before_legs, *pose)
+        due = ((state.frame + 1) % cfg.restart_every if fg is not None else -1)
+        for part, pair, threshold, when in (
+                ("arms", _ARMS, cfg.arm_restart, 1 % cfg.restart_every),
+                ("legs", _LEGS, cfg.leg_restart, 0)):
+            before = maps.depth.clone() if threshold > 0 and due == when else None
+            self._track_pair(model, state, maps, pair[0], pair[1], *pose)
+            if before is not None:
+                self._restart(model, state, maps, fg, part, before, *pose)
 
         vel = uv - state.uv
         parents = torch.tensor((0,) + PARENTS[1:], device=device)
@@ -725,66 +729,76 @@ class Tracker(nn.Module):
                 t.copy_(saved)
             maps.depth.copy_(depth_a)
 
-    def _unexplained_below_pelvis(self, model: TrackModel, maps: FrameMaps, fg: torch.Tensor,
-                                  uv: torch.Tensor, cam: torch.Tensor) -> tuple[float, float]:
-        """``(foreground, the share no placed segment explains)`` in the box the legs can
-        reach below the pelvis (one leg's length down and to either side).
+    def _unexplained(self, model: TrackModel, maps: FrameMaps, fg: torch.Tensor, part: str,
+                     uv: torch.Tensor, cam: torch.Tensor) -> tuple[float, float]:
+        """``(foreground, the share no placed segment explains)`` in the box a pair of limbs
+        can reach: for ``"legs"`` one leg's length below and beside the pelvis, for ``"arms"``
+        one arm's length beside the neck, from half of it above the neck down to the pelvis.
 
         Foreground is counted as ``2 p - 1`` of the probability ``p`` where above one half:
         where the background was never seen (``p = 0.5``) there is no evidence either way.
         """
         height, width = fg.shape
-        reach = (float(model.bone_lengths[[j - 1 for j in _LEGS[0][1:]]].sum())
-                 * model.focal_px / float(cam[0, 2]))
-        u, v = uv[0].tolist()
+        centre = _RESTART_CENTRE[part]
+        chain = _LEGS[0][1:] if part == "legs" else _ARMS[0]
+        reach = (float(model.bone_lengths[[j - 1 for j in chain]].sum())
+                 * model.focal_px / float(cam[centre, 2]))
+        u, v = uv[centre].tolist()
         x0, x1 = max(0, int(u - reach)), min(width, int(u + reach) + 1)
-        y0, y1 = max(0, int(v)), min(height, int(v + 1.1 * reach) + 1)
+        if part == "legs":
+            y0, y1 = max(0, int(v)), min(height, int(v + 1.1 * reach) + 1)
+        else:
+            y0, y1 = max(0, int(v - 0.5 * reach)), min(height, int(uv[0, 1]) + 1)
         box = (fg[y0:y1, x0:x1] * 2 - 1).clamp_min_(0)
         placed = torch.isfinite(maps.depth.view(height + 2, width + 2)[1 + y0:1 + y1,
                                                                          1 + x0:1 + x1])
         total = float(box.sum())
         return total, float(box.masked_fill_(placed, 0).sum()) / max(total, 1e-9)
 
-    def _restart_legs(self, model: TrackModel, state: TrackState, maps: FrameMaps,
-                      fg: torch.Tensor, before: torch.Tensor, uv, cam, rot, angles,
-                      scores) -> None:
-        """Self-recovery of the legs (every ``leg_restart_every`` frames): where they leave
-        at least ``leg_restart`` of the foreground below the pelvis unexplained, place them
-        again as if the last frame had shown them as annotated (hanging from this frame's
-        pelvis, at rest), and keep whichever placement scores better, counting the six
-        joints' match plus ``_EXPLAIN_WEIGHT`` times the share of that foreground explained.
+    def _restart(self, model: TrackModel, state: TrackState, maps: FrameMaps, fg: torch.Tensor,
+                 part: str, before: torch.Tensor, uv, cam, rot, angles, scores) -> None:
+        """Self-recovery of a pair of limbs (``part``: ``"legs"`` or ``"arms"``): where they
+        leave at least ``leg_restart`` / ``arm_restart`` of the foreground they can reach
+        unexplained, place them again as if the last frame had shown them as annotated
+        (hanging from this frame's pelvis or neck, at rest), and keep whichever placement
+        scores better, counting the six joints' match plus ``_EXPLAIN_WEIGHT`` times the share
+        of that foreground explained.
 
         Legs folded up against the hips, or both lying on one leg, match their own colours as
         well as legs in the right place (measured on kick: within 0.05 per joint), and the
         motion priors hold them there; only what they leave unexplained tells them apart.
-        ``before``: the depth map as it was before the legs were placed.
+        ``before``: the depth map as it was before the pair was placed.
         """
-        total, left = self._unexplained_below_pelvis(model, maps, fg, uv, cam)
-        if total <= 0 or left < self.config.leg_restart:
+        threshold = self.config.leg_restart if part == "legs" else self.config.arm_restart
+        total, left = self._unexplained(model, maps, fg, part, uv, cam)
+        if total <= 0 or left < threshold:
             return
-        self.restarts["tried"] += 1
-        joints = list(_LEGS[0] + _LEGS[1])
+        count = self.restarts[part]
+        count["tried"] += 1
+        pair = _LEGS if part == "legs" else _ARMS
+        joints = list(pair[0] + pair[1])
         kept = float(scores[joints].sum()) + _EXPLAIN_WEIGHT * (1 - left)
         pose = (uv, cam, rot, angles, scores)
         saved = [t.clone() for t in pose]
         saved_depth = maps.depth.clone()
-        # The rest pose about this frame's pelvis, at its depth, still.
-        offsets = model.init_uv[joints] - model.init_uv[0]                   # (6, 2) pixels
-        s_now = float(cam[0, 2]) / model.focal_px
+        # The rest pose about this frame's pelvis (neck), at its depth, still.
+        c = _RESTART_CENTRE[part]
+        offsets = model.init_uv[joints] - model.init_uv[c]                   # (6, 2) pixels
+        s_now = float(cam[c, 2]) / model.focal_px
         rest_uv, rest_cam = state.uv.clone(), state.cam.clone()
-        rest_uv[0], rest_cam[0] = uv[0], cam[0]
-        rest_uv[joints] = uv[0] + offsets * (model.root_scale / s_now)
-        rest_cam[joints] = cam[0] + torch.cat([offsets * model.root_scale,
+        rest_uv[c], rest_cam[c] = uv[c], cam[c]
+        rest_uv[joints] = uv[c] + offsets * (model.root_scale / s_now)
+        rest_cam[joints] = cam[c] + torch.cat([offsets * model.root_scale,
                                                offsets.new_zeros(len(joints), 1)], 1)
-        still = [0] + joints
+        still = [c] + joints
         vel, dz_vel, weak = state.vel.clone(), state.dz_vel.clone(), state.weak.clone()
         vel[still], dz_vel[still], weak[joints] = 0, 0, 0
         rest = replace(state, uv=rest_uv, cam=rest_cam, vel=vel, dz_vel=dz_vel, weak=weak)
         maps.depth.copy_(before)
-        self._track_pair(model, rest, maps, _LEGS[0], _LEGS[1], *pose)
-        _, left_again = self._unexplained_below_pelvis(model, maps, fg, uv, cam)
+        self._track_pair(model, rest, maps, pair[0], pair[1], *pose)
+        _, left_again = self._unexplained(model, maps, fg, part, uv, cam)
         if float(scores[joints].sum()) + _EXPLAIN_WEIGHT * (1 - left_again) > kept:
-            self.restarts["kept"] += 1
+            count["kept"] += 1
             return
         for t, old in zip(pose, saved):
             t.copy_(old)
