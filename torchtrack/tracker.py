@@ -21,8 +21,10 @@ Per frame, parents before children:
 Beyond the paper (weighted or switched in :class:`~torchtrack.config.TrackerConfig`): a
 per-pixel colour-layout term next to the histogram, foreground weighting, bounded motion /
 foreshortening / depth-velocity / torso-stiffness priors, beam search over limb chains, the
-root's scale searched per frame, both depth roots kept, and a fixed low score for the share of
-a template that cannot be seen (``hidden_score``: a limb behind the body is not forced out).
+root's scale searched per frame, both depth roots kept, a fixed low score for the share of
+a template that cannot be seen (``hidden_score``: a limb behind the body is not forced out),
+and self-recovery of lost legs (``leg_restart``: where they leave the foreground below the
+pelvis unexplained, they are placed again from the annotated pose, see ``Tracker._restart``).
 
 Conventions: see :mod:`torchtrack.skeleton` (axes, Euler order) and :mod:`torchtrack.camera`.
 Everything per frame lives in :class:`TrackState`; what is fixed for a video lives in
