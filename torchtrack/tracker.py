@@ -68,7 +68,8 @@ _ARMS = tuple(tuple(_IDX[n] for n in chain) for chain in CHAINS[:2])
 _LEGS = tuple(tuple(_IDX[n] for n in chain) for chain in CHAINS[2:])
 _EXPLAIN_WEIGHT = 2.0   # restarts: worth of explaining all the foreground a pair can reach,
 #                         against the pair's six joints' summed match
-_RESTART_CENTRE = {"legs": 0, "arms": _IDX["neck"]}
+# Each pair of limbs that can restart: its chains, and the joint its rest pose hangs from.
+_RESTART = {"legs": (_LEGS, 0), "arms": (_ARMS, _IDX["neck"])}
 _OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only this much nearer
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
@@ -424,13 +425,13 @@ class Tracker(nn.Module):
         # Restarts (see _restart): the arms one frame after the legs, to spread the cost.
         cfg = self.config
         due = ((state.frame + 1) % cfg.restart_every if fg is not None else -1)
-        for part, pair, threshold, when in (
-                ("arms", _ARMS, cfg.arm_restart, 1 % cfg.restart_every),
-                ("legs", _LEGS, cfg.leg_restart, 0)):
+        for part, threshold, when in (("arms", cfg.arm_restart, 1 % cfg.restart_every),
+                                      ("legs", cfg.leg_restart, 0)):
             before = maps.depth.clone() if threshold > 0 and due == when else None
-            self._track_pair(model, state, maps, pair[0], pair[1], *pose)
+            right, left = _RESTART[part][0]
+            self._track_pair(model, state, maps, right, left, *pose)
             if before is not None:
-                self._restart(model, state, maps, fg, part, before, *pose)
+                self._restart(model, state, maps, fg, part, threshold, before, *pose)
 
         vel = uv - state.uv
         parents = torch.tensor((0,) + PARENTS[1:], device=device)
@@ -741,8 +742,8 @@ class Tracker(nn.Module):
         where the background was never seen (``p = 0.5``) there is no evidence either way.
         """
         height, width = fg.shape
-        centre = _RESTART_CENTRE[part]
-        chain = _LEGS[0][1:] if part == "legs" else _ARMS[0]
+        pair, centre = _RESTART[part]
+        chain = pair[0][1:] if part == "legs" else pair[0]
         reach = (float(model.bone_lengths[[j - 1 for j in chain]].sum())
                  * model.focal_px / float(cam[centre, 2]))
         u, v = uv[centre].tolist()
@@ -758,10 +759,11 @@ class Tracker(nn.Module):
         return total, float(box.masked_fill_(placed, 0).sum()) / max(total, 1e-9)
 
     def _restart(self, model: TrackModel, state: TrackState, maps: FrameMaps, fg: torch.Tensor,
-                 part: str, before: torch.Tensor, uv, cam, rot, angles, scores) -> None:
+                 part: str, threshold: float, before: torch.Tensor, uv, cam, rot, angles,
+                 scores) -> None:
         """Self-recovery of a pair of limbs (``part``: ``"legs"`` or ``"arms"``): where they
-        leave at least ``leg_restart`` / ``arm_restart`` of the foreground they can reach
-        unexplained, place them again as if the last frame had shown them as annotated
+        leave at least ``threshold`` (``leg_restart`` / ``arm_restart``) of the foreground they
+        can reach unexplained, place them again as if the last frame had shown them as annotated
         (hanging from this frame's pelvis or neck, at rest), and keep whichever placement
         scores better, counting the six joints' match plus ``_EXPLAIN_WEIGHT`` times the share
         of that foreground explained.
@@ -771,20 +773,18 @@ class Tracker(nn.Module):
         motion priors hold them there; only what they leave unexplained tells them apart.
         ``before``: the depth map as it was before the pair was placed.
         """
-        threshold = self.config.leg_restart if part == "legs" else self.config.arm_restart
         total, left = self._unexplained(model, maps, fg, part, uv, cam)
         if total <= 0 or left < threshold:
             return
         count = self.restarts[part]
         count["tried"] += 1
-        pair = _LEGS if part == "legs" else _ARMS
+        pair, c = _RESTART[part]
         joints = list(pair[0] + pair[1])
         kept = float(scores[joints].sum()) + _EXPLAIN_WEIGHT * (1 - left)
         pose = (uv, cam, rot, angles, scores)
         saved = [t.clone() for t in pose]
         saved_depth = maps.depth.clone()
         # The rest pose about this frame's pelvis (neck), at its depth, still.
-        c = _RESTART_CENTRE[part]
         offsets = model.init_uv[joints] - model.init_uv[c]                   # (6, 2) pixels
         s_now = float(cam[c, 2]) / model.focal_px
         rest_uv, rest_cam = state.uv.clone(), state.cam.clone()
