@@ -181,10 +181,17 @@ def test_torso_joints_draw_their_share_of_the_candidates():
     assert sum(Tracker(TrackerConfig(candidates=16, torso_share=0.1))._counts("neck")) == 12
 
 
-def test_legs_folded_onto_the_hips_come_back(sequence):
+# Each pair's three joints and its restart setting.
+_FOLD = {"legs": (("hip", "knee", "ankle"), "leg_restart", 0.35),
+         "arms": (("shoulder", "elbow", "wrist"), "arm_restart", 0.2)}
+
+
+@pytest.mark.parametrize("part", ["legs", "arms"])
+def test_folded_limbs_come_back(sequence, part):
     """Self-recovery: legs folded up level with the hips (thigh out, shin back, as lost legs
-    were seen on the suite's kick) match their colours about as well as legs in place; with
-    a background model that knows the floor behind them, the leg restart puts them back."""
+    were seen on the suite's kick), or arms folded the same way level with the shoulders,
+    match their colours about as well as limbs in place; with a background model that knows
+    the scene behind them, the pair's restart puts them back."""
     from dataclasses import replace
 
     from torchtrack.bvh import load_bvh
@@ -195,24 +202,27 @@ def test_legs_folded_onto_the_hips_come_back(sequence):
                                  motion.focal_px, motion.principal_px, motion.ground_y,
                                  float(motion.joints_cam[0, 0, 2]))
     gt = sequence["gt"].joints2d
-    legs = [JOINTS.index(n) for n in ("r_knee", "r_ankle", "l_knee", "l_ankle")]
+    names, setting, threshold = _FOLD[part]
+    limbs = [JOINTS.index(f"{side}_{n}") for side in "rl" for n in names[1:]]
     frames = sequence["frames"]
     focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], RECOVERY)
+    other = "arms" if part == "legs" else "legs"
     errors = {}
-    for restart, fold in ((0.35, False), (0.35, True), (0.0, True)):
-        tracker = build_tracker(RECOVERY.replace(leg_restart=restart, arm_restart=0.0))
+    for restart, fold in ((threshold, False), (threshold, True), (0.0, True)):
+        settings = {"leg_restart": 0.0, "arm_restart": 0.0, setting: restart}
+        tracker = build_tracker(RECOVERY.replace(**settings))
         model, state = tracker.initialise(frames[0], sequence["ann"], focal)
         for frame in frames[1:10]:
             state = tracker.step(model, state, frame)
         cam = state.cam.clone()
         for side, out in (("r", -1.0), ("l", 1.0)):
-            hip, knee, ankle = (JOINTS.index(f"{side}_{n}") for n in ("hip", "knee", "ankle"))
-            thigh, shin = (float(model.bone_lengths[j - 1]) for j in (knee, ankle))
-            cam[knee] = cam[hip] + torch.tensor([out * thigh, 0.0, 0.0])
-            cam[ankle] = cam[knee] - torch.tensor([out * shin, 0.0, 0.0])
+            top, mid, end = (JOINTS.index(f"{side}_{n}") for n in names)
+            upper, lower = (float(model.bone_lengths[j - 1]) for j in (mid, end))
+            cam[mid] = cam[top] + torch.tensor([out * upper, 0.0, 0.0])
+            cam[end] = cam[mid] - torch.tensor([out * lower, 0.0, 0.0])
         c = torch.tensor(model.principal_px)
         uv = cam[:, :2] / cam[:, 2:] * model.focal_px + c
-        assert np.linalg.norm(uv[legs].numpy() - gt[9, legs], axis=-1).mean() > 30
+        assert np.linalg.norm(uv[limbs].numpy() - gt[9, limbs], axis=-1).mean() > 30
         known = dict(background=torch.from_numpy(background).float(),
                      bg_known=torch.ones(background.shape[:2], dtype=torch.bool))
         if fold:
@@ -222,14 +232,14 @@ def test_legs_folded_onto_the_hips_come_back(sequence):
             state = replace(state, **known)
         for frame in frames[10:19]:
             state = tracker.step(model, state, frame)
-        errors[restart, fold] = np.linalg.norm(state.uv[legs].numpy() - gt[18, legs],
+        errors[restart, fold] = np.linalg.norm(state.uv[limbs].numpy() - gt[18, limbs],
                                                axis=-1).mean()
         if fold and restart:
-            assert tracker.restarts["legs"]["kept"] >= 1
+            assert tracker.restarts[part]["kept"] >= 1
         if not restart:
-            assert tracker.restarts["legs"] == {"tried": 0, "kept": 0}
-        assert tracker.restarts["arms"] == {"tried": 0, "kept": 0}
-    # Back on the legs (measured: 10.8 px at frame 18, against 5.2 px for legs never folded
-    # and 39.6 px without the restart, where they stay folded).
-    assert errors[0.35, True] < 15.0 and errors[0.35, False] < 10.0, errors
-    assert errors[0.35, True] < 0.5 * errors[0.0, True], errors
+            assert tracker.restarts[part] == {"tried": 0, "kept": 0}
+        assert tracker.restarts[other] == {"tried": 0, "kept": 0}
+    # Back in place (measured at frame 18: legs 10.8 px, against 5.2 px never folded and 39.6
+    # px without the restart, where they stay folded; arms 5.5, 4.9 and 16.5 px).
+    assert errors[threshold, True] < 15.0 and errors[threshold, False] < 10.0, errors
+    assert errors[threshold, True] < 0.5 * errors[0.0, True], errors

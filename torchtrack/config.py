@@ -42,7 +42,7 @@ class TrackerConfig:
     w_depth: float = 0.2            # continuity of each bone's depth between frames
     torso_stiffness: float = 4.0    # how strongly neck / shoulders / hips keep their torso pose
     leg_restart: float = 0.35       # unexplained share of the foreground below the pelvis that makes the legs be tried again from the annotated pose (0: never)
-    arm_restart: float = 0.0        # the same for the arms, in the box they can reach beside the torso (0: never; measured neutral)
+    arm_restart: float = 0.2        # the same for the arms, in the box they can reach beside the torso, searched wider about the rest pose (0: never)
     restart_every: int = 3          # frames between those checks (a lost limb stays lost for many frames)
     foreground: bool = True         # use a static-camera background model to weight pixels
     smooth: int = 5                 # centred moving-average window applied to the output (0: off)

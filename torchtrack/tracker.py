@@ -23,8 +23,9 @@ per-pixel colour-layout term next to the histogram, foreground weighting, bounde
 foreshortening / depth-velocity / torso-stiffness priors, beam search over limb chains, the
 root's scale searched per frame, both depth roots kept, a fixed low score for the share of
 a template that cannot be seen (``hidden_score``: a limb behind the body is not forced out),
-and self-recovery of lost legs (``leg_restart``: where they leave the foreground below the
-pelvis unexplained, they are placed again from the annotated pose, see ``Tracker._restart``).
+and self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair leaves the
+foreground it can reach unexplained, it is placed again from the annotated pose, see
+``Tracker._restart``).
 
 Conventions: see :mod:`torchtrack.skeleton` (axes, Euler order) and :mod:`torchtrack.camera`.
 Everything per frame lives in :class:`TrackState`; what is fixed for a video lives in
@@ -68,8 +69,11 @@ _ARMS = tuple(tuple(_IDX[n] for n in chain) for chain in CHAINS[:2])
 _LEGS = tuple(tuple(_IDX[n] for n in chain) for chain in CHAINS[2:])
 _EXPLAIN_WEIGHT = 2.0   # restarts: worth of explaining all the foreground a pair can reach,
 #                         against the pair's six joints' summed match
-# Each pair of limbs that can restart: its chains, and the joint its rest pose hangs from.
-_RESTART = {"legs": (_LEGS, 0), "arms": (_ARMS, _IDX["neck"])}
+# Each pair of limbs that can restart: its chains, the joint its rest pose hangs from, and how
+# widely the re-placement searches about that rest pose (as if the limbs had matched poorly
+# for that many frames): legs lost are mostly folded up and hang near the rest pose again,
+# arms lost are often raised or swinging, well away from it.
+_RESTART = {"legs": (_LEGS, 0, 0), "arms": (_ARMS, _IDX["neck"], 3)}
 _OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only this much nearer
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
@@ -742,7 +746,7 @@ class Tracker(nn.Module):
         where the background was never seen (``p = 0.5``) there is no evidence either way.
         """
         height, width = fg.shape
-        pair, centre = _RESTART[part]
+        pair, centre, _ = _RESTART[part]
         chain = pair[0][1:] if part == "legs" else pair[0]
         reach = (float(model.bone_lengths[[j - 1 for j in chain]].sum())
                  * model.focal_px / float(cam[centre, 2]))
@@ -764,9 +768,10 @@ class Tracker(nn.Module):
         """Self-recovery of a pair of limbs (``part``: ``"legs"`` or ``"arms"``): where they
         leave at least ``threshold`` (``leg_restart`` / ``arm_restart``) of the foreground they
         can reach unexplained, place them again as if the last frame had shown them as annotated
-        (hanging from this frame's pelvis or neck, at rest), and keep whichever placement
-        scores better, counting the six joints' match plus ``_EXPLAIN_WEIGHT`` times the share
-        of that foreground explained.
+        (hanging from this frame's pelvis or neck, at rest; the arms searched as widely as
+        after three poor frames, see ``_RESTART``), and keep whichever placement scores better,
+        counting the six joints' match plus ``_EXPLAIN_WEIGHT`` times the share of that
+        foreground explained.
 
         Legs folded up against the hips, or both lying on one leg, match their own colours as
         well as legs in the right place (measured on kick: within 0.05 per joint), and the
@@ -778,7 +783,7 @@ class Tracker(nn.Module):
             return
         count = self.restarts[part]
         count["tried"] += 1
-        pair, c = _RESTART[part]
+        pair, c, spread = _RESTART[part]
         joints = list(pair[0] + pair[1])
         kept = float(scores[joints].sum()) + _EXPLAIN_WEIGHT * (1 - left)
         pose = (uv, cam, rot, angles, scores)
@@ -794,7 +799,7 @@ class Tracker(nn.Module):
                                                offsets.new_zeros(len(joints), 1)], 1)
         still = [c] + joints
         vel, dz_vel, weak = state.vel.clone(), state.dz_vel.clone(), state.weak.clone()
-        vel[still], dz_vel[still], weak[joints] = 0, 0, 0
+        vel[still], dz_vel[still], weak[joints] = 0, 0, spread
         rest = replace(state, uv=rest_uv, cam=rest_cam, vel=vel, dz_vel=dz_vel, weak=weak)
         maps.depth.copy_(before)
         self._track_pair(model, rest, maps, pair[0], pair[1], *pose)
