@@ -344,3 +344,47 @@ def test_a_template_group_scores_as_one_call_per_template(generator):
     assert together.coverage[:21].mean() < together.coverage[21:].mean()
     with pytest.raises(UserError, match="equal blocks"):
         score_poses(grouped, group, rot[:-1], origin[:-1], F_PX, C_PX)
+
+
+def test_edge_pairs_tell_a_too_small_template_from_a_fitting_one():
+    """A uniform bar on a plain background: the bar's template at the right scale and at half
+    its size (the body twice as far) match its colours equally, but only the fitting one's
+    edge pairs straddle the bar's outline; on a checkerboard none do. The edge share equals a
+    by-hand lookup of the pairs."""
+    from torchtrack.cardboard import EDGE_PAIRS, deform_template as deform
+
+    frame = torch.full((H, W, 3), 40, dtype=torch.uint8)
+    frame[..., 2] = 200
+    left_thigh = JOINT_INDEX["l_knee"] - 1
+    (x0, y0), (_, y1) = REST_UV["l_hip"], REST_UV["l_knee"]
+    frame[y0 - 6:y1 + 7, x0 - 4:x0 + 5] = torch.tensor([30, 180, 60], dtype=torch.uint8)
+    # Clutter: a checkerboard of two other colours, 2 px squares.
+    yy, xx = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    board = (((yy // 2) + (xx // 2)) % 2 == 0) & (xx >= 115) & (yy < 70)
+    frame[board] = torch.tensor([220, 220, 220], dtype=torch.uint8)
+    frame[~board & (xx >= 115) & (yy < 70)] = torch.tensor([0, 0, 0], dtype=torch.uint8)
+    widths = torch.full((S,), 9.0, dtype=torch.float64)
+    card = build_cardboard(frame, _joints(), widths, SCALE, n_pixels=128)
+    tpl = card.segment(left_thigh)
+    assert tpl.edge_h.shape == (4, 4 * EDGE_PAIRS)
+    bins = quantize_colors(frame)
+    maps = prepare_frame(bins)
+    rot = card.rest_rotation[left_thigh][None].expand(3, 3, 3)
+    hip = torch.tensor(REST_UV["l_hip"], dtype=torch.float64)
+    origin = torch.stack([_origin(hip), _origin(hip, z=2 * SCALE * F_PX),
+                          _origin(torch.tensor([135.0, 20.0], dtype=torch.float64))])
+    sc = score_poses(maps, tpl, rot, origin, F_PX, C_PX)
+    assert sc.bhattacharyya[:2].tolist() == pytest.approx([1.0, 1.0], abs=1e-6)
+    # Fitting: every pair straddles the outline; too small: none; on the clutter, whose
+    # colours change everywhere but never from the bar's colour: none either.
+    assert sc.edge.tolist() == pytest.approx([1.0, 0.0, 0.0])
+    # By hand: the pairs' nearest pixels, the inner one of the part's colours, the outer not.
+    uv, _ = deform(tpl.edge_h[:3].T, rot, origin, F_PX, C_PX)
+    pix = torch.floor(uv + 0.5).long()
+    got = bins[pix[..., 1], pix[..., 0]]                           # (3, 2 E)
+    half = got.shape[1] // 2
+    part = tpl.part_bins[got]
+    expect = (part[:, :half] & ~part[:, half:]).double().mean(1)
+    torch.testing.assert_close(sc.edge, expect)
+    # Templates without edge points give no edge score.
+    assert score_poses(maps, replace(tpl, edge_h=None), rot, origin, F_PX, C_PX).edge is None

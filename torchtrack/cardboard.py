@@ -68,6 +68,11 @@ class Template:
         weight_total: ``()`` sum of ``weight``.
         radius: ``()`` largest ``|local|``: a candidate whose origin is nearer the camera than
             ``radius + NEAR_M`` may have pixels behind it and is scored 0 by :func:`score_poses`.
+        edge_h: ``(4, 2 E)`` homogeneous rest-frame points of ``E`` edge pairs along the
+            rectangle's long sides (:func:`edge_points`: ``E`` just inside, then the ``E``
+            just outside), or None: :func:`score_poses` then also gives each pose's edge score.
+        part_bins: ``(K + 1,)`` bool, the bins that hold at least ``EDGE_PART`` of the
+            reference histogram (the part's own colours; never the sentinel), with ``edge_h``.
     """
     local: torch.Tensor
     colors: torch.Tensor
@@ -79,14 +84,24 @@ class Template:
     sqrt_ref: torch.Tensor
     weight_total: torch.Tensor
     radius: torch.Tensor
+    edge_h: torch.Tensor | None = None
+    part_bins: torch.Tensor | None = None
 
     @staticmethod
-    def make(local, colors, bins, weight, along, ref_hist) -> "Template":
-        """Build a template and its derived tensors from ``(P, ...)`` pixel fields."""
+    def make(local, colors, bins, weight, along, ref_hist, edges=None) -> "Template":
+        """Build a template and its derived tensors from ``(P, ...)`` pixel fields (and the
+        ``(2 E, 3)`` edge points, if any)."""
         local_h = torch.cat([local.T, local.new_ones(1, local.shape[0])], 0)
         sqrt_ref = torch.cat([ref_hist.clamp_min(0).sqrt(), ref_hist.new_zeros(1)])
+        edge_h = part = None
+        if edges is not None:
+            edge_h = torch.cat([edges.T, edges.new_ones(1, edges.shape[0])], 0).contiguous()
+            part = torch.cat([ref_hist >= EDGE_PART, ref_hist.new_zeros(1, dtype=torch.bool)])
+        radius = local.norm(dim=-1).max()
+        if edges is not None:
+            radius = torch.maximum(radius, edges.norm(dim=-1).max())
         return Template(local, colors, bins, weight, along, ref_hist, local_h.contiguous(),
-                        sqrt_ref, weight.sum(), local.norm(dim=-1).max())
+                        sqrt_ref, weight.sum(), radius, edge_h, part)
 
     @property
     def num_pixels(self) -> int:
@@ -94,8 +109,9 @@ class Template:
 
     def subset(self, index: torch.Tensor) -> "Template":
         """The template restricted to pixels ``index`` ``(P_eval,)`` (reference unchanged)."""
+        edges = None if self.edge_h is None else self.edge_h[:3].T
         return Template.make(self.local[index], self.colors[index], self.bins[index],
-                             self.weight[index], self.along[index], self.ref_hist)
+                             self.weight[index], self.along[index], self.ref_hist, edges)
 
 
 def random_subset(template: Template, p_eval: int, generator: torch.Generator) -> Template:
@@ -144,6 +160,8 @@ class Cardboard:
             with it and the annotated origin, :func:`deform_template` gives back ``uv_px``.
         scale_s: ``()`` metres per pixel used for ``local``.
         order: channel order of ``colors`` (``"bgr"`` or ``"rgb"``).
+        edges: ``(R, 2 E, 3)`` rest-frame edge points of each rectangle (:func:`edge_points`),
+            or None.
     """
     local: torch.Tensor
     colors: torch.Tensor
@@ -155,11 +173,13 @@ class Cardboard:
     rest_rotation: torch.Tensor
     scale_s: torch.Tensor
     order: str = "bgr"
+    edges: torch.Tensor | None = None
 
     def segment(self, index: int) -> Template:
         """Rectangle ``index`` (a segment ``0..S-1`` or ``ROOT``) as a :class:`Template`."""
         return Template.make(self.local[index], self.colors[index], self.bins[index],
-                             self.weight[index], self.along[index], self.ref_hist[index])
+                             self.weight[index], self.along[index], self.ref_hist[index],
+                             None if self.edges is None else self.edges[index])
 
 
 def _rectangle_pixels(start: np.ndarray, end: np.ndarray, width: float, height: int,
@@ -180,6 +200,36 @@ def _rectangle_pixels(start: np.ndarray, end: np.ndarray, width: float, height: 
     across = rel @ normal
     keep = (t >= 0) & (t <= 1) & (np.abs(across) <= width / 2)
     return pix[keep], t[keep]
+
+
+EDGE_PAIRS = 12       # edge pairs per long side of a rectangle
+EDGE_SPAN = (0.2, 0.8)  # where along the bone they lie (the ends overlap the neighbours)
+EDGE_OFFSET = 0.3     # inner / outer point at (1 -+ this) times the half-width from the bone
+EDGE_PART = 0.02      # a bin holding this share of a part's reference histogram is its colour
+
+
+def edge_points(length: float, width: float, axis: int, sign: float,
+                pairs: int = EDGE_PAIRS) -> np.ndarray:
+    """``(2 E, 3)`` rest-frame points of a rectangle's edge pairs (``E = 2 pairs``): along both
+    long sides, each pair one point just inside the side and one just outside it, at
+    ``EDGE_OFFSET`` of the half-width. ``length``, ``width``: metres; ``axis``, ``sign``: the
+    rest direction of the bone (:data:`torchtrack.skeleton.REST_AXIS`, ``REST_SIGN``).
+
+    A pair straddles the part's outline where its inner point shows one of the part's own
+    colours and its outer point does not (:attr:`Template.part_bins`). A template too narrow
+    (or too small: the body's scale too far) lies inside a region of its own colour, where its
+    pixels all match but its pairs do not straddle the outline; one lying on a cluttered
+    background sees colour changes, but not from the part's colours to others.
+    """
+    t = np.linspace(*EDGE_SPAN, pairs)
+    pts = []
+    for offset in (1 - EDGE_OFFSET, 1 + EDGE_OFFSET):
+        for side in (1.0, -1.0):
+            p = np.zeros((pairs, 3))
+            p[:, axis] = sign * t * length
+            p[:, 1 - axis] = side * offset * width / 2
+            pts.append(p)
+    return np.concatenate(pts)
 
 
 def build_cardboard(frame: torch.Tensor, joints_uv: torch.Tensor, widths_px: torch.Tensor,
@@ -239,7 +289,8 @@ def build_cardboard(frame: torch.Tensor, joints_uv: torch.Tensor, widths_px: tor
                   root_width_px if root_width_px is not None else max(hips, 1.0),
                   REST_AXIS[0], REST_SIGN[0], "pelvis"))
 
-    fields = {k: [] for k in ("local", "colors", "bins", "weight", "along", "uv", "rot")}
+    fields = {k: [] for k in ("local", "colors", "bins", "weight", "along", "uv", "rot",
+                              "edges")}
     for start, end, wid, axis, sign, name in rects:  # build time: one pass per rectangle
         length = float(np.hypot(*(end - start)))
         if length < 1.0:
@@ -270,6 +321,8 @@ def build_cardboard(frame: torch.Tensor, joints_uv: torch.Tensor, widths_px: tor
         along[:len(pix)] = t
         uv_pad = np.zeros((n_pixels, 2))
         uv_pad[:len(pix)] = pix
+        fields["edges"].append(torch.from_numpy(edge_points(s * length, s * float(wid), axis,
+                                                            float(sign))))
         ij = torch.from_numpy(pix.astype(np.int64))
         col = torch.zeros(n_pixels, 3, dtype=torch.float64)
         col[:len(pix)] = frame_cpu[ij[:, 1], ij[:, 0]].double() / 255
@@ -288,7 +341,8 @@ def build_cardboard(frame: torch.Tensor, joints_uv: torch.Tensor, widths_px: tor
     return Cardboard(local=stack("local"), colors=colors, bins=bins, weight=weight,
                      along=stack("along"), uv_px=stack("uv"), ref_hist=ref_hist,
                      rest_rotation=stack("rot"),
-                     scale_s=torch.tensor(s, dtype=dtype, device=device), order=order)
+                     scale_s=torch.tensor(s, dtype=dtype, device=device), order=order,
+                     edges=stack("edges"))
 
 
 # --------------------------------------------------------------------------------------------
@@ -555,11 +609,19 @@ class Scores:
         coverage: weighted share of template pixels that are valid (inside the frame, not
             claimed, not hidden by a nearer placed segment).
         foreground: weighted mean foreground probability over valid pixels (1 without a map).
+        edge: share of the template's edge pairs (:func:`edge_points`) whose two points fall
+            in different colour bins, both inside the frame; None for templates without them.
     """
     bhattacharyya: torch.Tensor
     agreement: torch.Tensor
     coverage: torch.Tensor
     foreground: torch.Tensor
+    edge: torch.Tensor | None = None
+
+    def terms(self) -> tuple[torch.Tensor, ...]:
+        """The fields that are set, in order."""
+        return tuple(t for t in (self.bhattacharyya, self.agreement, self.coverage,
+                                 self.foreground, self.edge) if t is not None)
 
 
 def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None,
@@ -701,8 +763,9 @@ def score_poses(maps: FrameMaps, template: Template | TemplateGroup, rotation: t
         return _score_poses_tile(maps.group_depth(g), group.templates[g], rotation[i:end],
                                  origin_cam[i:end], focal_px, principal_px)
     parts = list(executor.map(run, tiles) if executor is not None else map(run, tiles))
-    return Scores(*(torch.cat(t) for t in zip(*(
-        (q.bhattacharyya, q.agreement, q.coverage, q.foreground) for q in parts))))
+    if len({q.edge is None for q in parts}) > 1:
+        raise UserError("the templates of one call must all have edge points, or none")
+    return Scores(*(torch.cat(t) for t in zip(*(q.terms() for q in parts))))
 
 
 def _score_poses_tile(maps: FrameMaps, template: Template, rotation: torch.Tensor,
@@ -719,14 +782,26 @@ def _score_poses_tile(maps: FrameMaps, template: Template, rotation: torch.Tenso
     bad = ((origin_cam[:, 2] - template.radius) <= NEAR_M) | ~pose.view(n, 12).sum(1).isfinite()
     safe = pose.new_tensor([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
     pose = camera @ torch.where(bad[:, None, None], safe, pose)
-    cam = torch.mm(pose.reshape(n * 3, 4), template.local_h).view(n, 3, p)
+    points = template.local_h
+    if template.edge_h is not None:         # the edge pairs ride along in the same product
+        points = torch.cat([points, template.edge_h], 1)
+    cam = torch.mm(pose.reshape(n * 3, 4), points).view(n, 3, -1)
     depth = cam[:, 2].clamp_min_(NEAR_M)                                # (N, P), in place
     uv_shifted = cam[:, :2].div_(depth[:, None])                        # (N, 2, P), in place
-    scores = _score_index(maps, _padded_index(uv_shifted, maps.width, maps.height), depth,
-                          template)
+    flat = _padded_index(uv_shifted, maps.width, maps.height)
+    scores = _score_index(maps, flat[:, :p], depth[:, :p], template)
+    edge = None
+    if template.edge_h is not None:
+        # Unclaimed bins of the plain frame: the border (index 0) holds the sentinel K.
+        got = maps.bins.index_select(0, flat[:, p:].reshape(-1)).long()
+        part = template.part_bins.index_select(0, got).view(n, 2, -1)
+        outside = got.view(n, 2, -1)[:, 1] != maps.num_bins             # in the frame
+        edge = (part[:, 0] & ~part[:, 1] & outside).view(torch.uint8).sum(1)
+        edge = edge.to(depth.dtype) / part.shape[2]
     zero = torch.zeros_like(scores.coverage)
     return Scores(*(torch.where(bad, zero, t) for t in (
-        scores.bhattacharyya, scores.agreement, scores.coverage, scores.foreground)))
+        scores.bhattacharyya, scores.agreement, scores.coverage, scores.foreground)),
+        edge=None if edge is None else torch.where(bad, zero, edge))
 
 
 def score_candidates_reference(image: torch.Tensor, uv_px: torch.Tensor, template: Template, *,
@@ -800,13 +875,14 @@ class CardboardRenderer(nn.Module):
         self.principal_px = (float(principal_px[0]), float(principal_px[1]))
         self.order = cardboard.order
         for name in ("local", "colors", "bins", "weight", "along", "uv_px", "ref_hist",
-                     "rest_rotation", "scale_s"):
+                     "rest_rotation", "scale_s", "edges"):
             self.register_buffer(name, getattr(cardboard, name))
 
     def cardboard(self) -> Cardboard:
         """The buffers as a :class:`Cardboard` (on the module's device)."""
         return Cardboard(self.local, self.colors, self.bins, self.weight, self.along,
-                         self.uv_px, self.ref_hist, self.rest_rotation, self.scale_s, self.order)
+                         self.uv_px, self.ref_hist, self.rest_rotation, self.scale_s, self.order,
+                         self.edges)
 
     def template(self, segment: int, subset: torch.Tensor | None = None) -> Template:
         """Rectangle ``segment`` as a :class:`Template`, optionally on ``subset (P_eval,)``."""

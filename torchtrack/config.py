@@ -36,6 +36,7 @@ class TrackerConfig:
     w_hist: float = 1.0             # weight of the colour-histogram Bhattacharyya coefficient
     w_layout: float = 1.0           # weight of the per-pixel colour agreement with the deformed template
     w_foreground: float = 0.5       # weight of the share of foreground pixels under the template
+    w_edge: float = 0.0             # weight of the share of edge pairs along the template's long sides that cross its outline: inner point of the part's colours, outer not (0: off)
     hidden_score: float = 0.15      # match credited for a template's share that cannot be seen (hidden by a nearer part, claimed, outside the frame)
     w_motion: float = 0.3           # motion prior: distance from the prediction, in search radii
     w_length: float = 0.6           # prior on changes of a limb's 2D foreshortening between frames
@@ -97,6 +98,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
             raise UserError(f"{source}: {name} must be between 0 (never) and 1")
     if not 0.0 < cfg.torso_share <= 1.0:
         raise UserError(f"{source}: torso_share must be above 0 and at most 1")
+    if cfg.w_edge < 0:
+        raise UserError(f"{source}: w_edge must be 0 (off) or more")
     if not 0.0 <= cfg.hidden_score <= 1.0:
         raise UserError(f"{source}: hidden_score must be between 0 and 1")
     if cfg.threads < 0:

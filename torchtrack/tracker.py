@@ -324,6 +324,8 @@ class Tracker(nn.Module):
         angles0 = self.skeleton.inverse(cam0[None])[0]
         fk = self.skeleton(angles0[None], lengths, cam0[None, 0])
         templates = tuple(renderer.template(r, subsets[r]) for r in range(S + 1))
+        if cfg.w_edge <= 0:                 # not scored: not computed
+            templates = tuple(replace(t, edge_h=None) for t in templates)
         splat_local = []
         for seg in range(S):
             tpl = renderer.template(seg)
@@ -495,7 +497,11 @@ class Tracker(nn.Module):
                          executor=self.executor if rotation.device.type == "cpu" else None)
         wsum = cfg.w_hist + cfg.w_layout + cfg.w_foreground
         app = (cfg.w_hist * sc.bhattacharyya + cfg.w_layout * sc.agreement
-               + cfg.w_foreground * sc.foreground) / wsum
+               + cfg.w_foreground * sc.foreground)
+        if sc.edge is not None:
+            app = app + cfg.w_edge * sc.edge
+            wsum = wsum + cfg.w_edge
+        app = app / wsum
         # What cannot be seen is neither evidence for nor against a pose: its share gets a
         # fixed, low score, so that a limb passing behind the body may stay there.
         return app * (0.4 + 0.6 * sc.coverage) + cfg.hidden_score * (1 - sc.coverage)
