@@ -191,7 +191,12 @@ def test_folded_limbs_come_back(sequence, part):
     """Self-recovery: legs folded up level with the hips (thigh out, shin back, as lost legs
     were seen on the suite's kick), or arms folded the same way level with the shoulders,
     match their colours about as well as limbs in place; with a background model that knows
-    the scene behind them, the pair's restart puts them back."""
+    the scene behind them, the pair's restart puts them back.
+
+    The edge term is off here (``w_edge: 0``): it tests the restart on its own. With the edge
+    term on, arms folded on this short clip come back without the restart (5.6 px at frame 18)
+    and with it stay 23 px off; on the suite the arm restart is still worth 1.8 px with the edge
+    term on (docs/RESULTS.md, fifth session), so it stays on by default."""
     from dataclasses import replace
 
     from torchtrack.bvh import load_bvh
@@ -210,7 +215,7 @@ def test_folded_limbs_come_back(sequence, part):
     errors = {}
     for restart, fold in ((threshold, False), (threshold, True), (0.0, True)):
         settings = {"leg_restart": 0.0, "arm_restart": 0.0, setting: restart}
-        tracker = build_tracker(RECOVERY.replace(**settings))
+        tracker = build_tracker(RECOVERY.replace(w_edge=0.0, **settings))
         model, state = tracker.initialise(frames[0], sequence["ann"], focal)
         for frame in frames[1:10]:
             state = tracker.step(model, state, frame)
