@@ -61,8 +61,10 @@ def run(config: TrackerConfig, seq: dict, frames: int | None = None, device="cpu
     return out
 
 
-def test_recovers_the_2d_pose_of_a_synthetic_sequence(sequence, device):
-    out = run(RECOVERY, sequence, device=device)
+@pytest.mark.parametrize("w_edge", [0.0, 0.2], ids=["default", "edges"])
+def test_recovers_the_2d_pose_of_a_synthetic_sequence(sequence, device, w_edge):
+    """At the defaults and with the edge term on (configs/edges.yaml)."""
+    out = run(RECOVERY.replace(w_edge=w_edge), sequence, device=device)
     gt = sequence["gt"].joints2d                                           # (F, J, 2)
     err = np.linalg.norm(out["joints2d"] - gt, axis=-1)                    # (F, J)
     still = np.linalg.norm(gt[:1] - gt, axis=-1)
@@ -193,10 +195,11 @@ def test_folded_limbs_come_back(sequence, part):
     match their colours about as well as limbs in place; with a background model that knows
     the scene behind them, the pair's restart puts them back.
 
-    The edge term is off here (``w_edge: 0``): it tests the restart on its own. With the edge
-    term on, arms folded on this short clip come back without the restart (5.6 px at frame 18)
-    and with it stay 23 px off; on the suite the arm restart is still worth 1.8 px with the edge
-    term on (docs/RESULTS.md, fifth session), so it stays on by default."""
+    The edge term is off here (``w_edge: 0``, the default), whatever the default becomes: the
+    test checks the restart on its own. With the edge term on (``configs/edges.yaml``), arms
+    folded on this short clip come back without the restart (5.6 px at frame 18) and with it
+    stay 23 px off; on the suite the arm restart is still worth 1.8 px with the edge term on
+    (docs/RESULTS.md, fifth session)."""
     from dataclasses import replace
 
     from torchtrack.bvh import load_bvh

@@ -36,7 +36,7 @@ class TrackerConfig:
     w_hist: float = 1.0             # weight of the colour-histogram Bhattacharyya coefficient
     w_layout: float = 1.0           # weight of the per-pixel colour agreement with the deformed template
     w_foreground: float = 0.5       # weight of the share of foreground pixels under the template
-    w_edge: float = 0.2             # weight of the share of edge pairs along the template's long sides that cross its outline: inner point of the part's colours, outer not (0: off)
+    w_edge: float = 0.0             # weight of the share of edge pairs along the template's long sides that cross its outline: inner point of the part's colours, outer not (0: off)
     hidden_score: float = 0.15      # match credited for a template's share that cannot be seen (hidden by a nearer part, claimed, outside the frame)
     w_motion: float = 0.3           # motion prior: distance from the prediction, in search radii
     w_length: float = 0.6           # prior on changes of a limb's 2D foreshortening between frames
