@@ -23,9 +23,9 @@ per-pixel colour-layout term next to the histogram, an edge term (``w_edge``, of
 pairs of points across each rectangle's long sides, the inner one of the part's colours, the
 outer one not; a template too small for its part lies inside its colour and loses it),
 foreground weighting, bounded motion / foreshortening / depth-velocity / torso-stiffness
-priors, beam search over limb chains, the root's scale searched per frame, both depth roots kept, a fixed low score for the
-share of a template that cannot be seen (``hidden_score``: a limb behind the body is not
-forced out), and self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair
+priors, beam search over limb chains, the root's scale searched per frame, both depth roots
+kept, a fixed low score for the share of a template that cannot be seen (``hidden_score``: a
+limb behind the body is not forced out), and self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair
 leaves the foreground it can reach unexplained, it is placed again from the annotated pose,
 see ``Tracker._restart``).
 
