@@ -19,15 +19,15 @@ Per frame, parents before children:
    that claim the same pixels are resolved by trying both orders.
 
 Beyond the paper (weighted or switched in :class:`~torchtrack.config.TrackerConfig`): a
-per-pixel colour-layout term next to the histogram, an edge term (``w_edge``, off by default:
-pairs of points across each rectangle's long sides, the inner one of the part's colours, the
-outer one not; a template too small for its part lies inside its colour and loses it),
-foreground weighting, bounded motion / foreshortening / depth-velocity / torso-stiffness
-priors, beam search over limb chains, the root's scale searched per frame, both depth roots
-kept, a fixed low score for the share of a template that cannot be seen (``hidden_score``: a
-limb behind the body is not forced out), and self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair
-leaves the foreground it can reach unexplained, it is placed again from the annotated pose,
-see ``Tracker._restart``).
+per-pixel colour-layout term next to the histogram, an edge term (``w_edge``, off by default: pairs
+of points across each rectangle's long sides, the inner one of the part's colours, the outer
+one not; a template too small for its part lies inside its colour and loses it), foreground
+weighting, bounded motion / foreshortening / depth-velocity / torso-stiffness priors, beam
+search over limb chains, the root's scale searched per frame, both depth roots kept, a fixed
+low score for the share of a template that cannot be seen (``hidden_score``: a limb behind the
+body is not forced out), and self-recovery of lost limbs (``leg_restart``, ``arm_restart``:
+where a pair leaves the foreground it can reach unexplained, it is placed again from the
+annotated pose, see ``Tracker._restart``).
 
 Conventions: see :mod:`torchtrack.skeleton` (axes, Euler order) and :mod:`torchtrack.camera`.
 Everything per frame lives in :class:`TrackState`; what is fixed for a video lives in
