@@ -94,11 +94,10 @@ class Template:
         local_h = torch.cat([local.T, local.new_ones(1, local.shape[0])], 0)
         sqrt_ref = torch.cat([ref_hist.clamp_min(0).sqrt(), ref_hist.new_zeros(1)])
         edge_h = part = None
+        radius = local.norm(dim=-1).max()
         if edges is not None:
             edge_h = torch.cat([edges.T, edges.new_ones(1, edges.shape[0])], 0).contiguous()
             part = torch.cat([ref_hist >= EDGE_PART, ref_hist.new_zeros(1, dtype=torch.bool)])
-        radius = local.norm(dim=-1).max()
-        if edges is not None:
             radius = torch.maximum(radius, edges.norm(dim=-1).max())
         return Template(local, colors, bins, weight, along, ref_hist, local_h.contiguous(),
                         sqrt_ref, weight.sum(), radius, edge_h, part)
@@ -609,8 +608,9 @@ class Scores:
         coverage: weighted share of template pixels that are valid (inside the frame, not
             claimed, not hidden by a nearer placed segment).
         foreground: weighted mean foreground probability over valid pixels (1 without a map).
-        edge: share of the template's edge pairs (:func:`edge_points`) whose two points fall
-            in different colour bins, both inside the frame; None for templates without them.
+        edge: share of the template's edge pairs (:func:`edge_points`) that cross the part's
+            outline: the inner point in one of its colours (:attr:`Template.part_bins`), the
+            outer one inside the frame and not; None for templates without edge pairs.
     """
     bhattacharyya: torch.Tensor
     agreement: torch.Tensor
@@ -792,7 +792,8 @@ def _score_poses_tile(maps: FrameMaps, template: Template, rotation: torch.Tenso
     scores = _score_index(maps, flat[:, :p], depth[:, :p], template)
     edge = None
     if template.edge_h is not None:
-        # Unclaimed bins of the plain frame: the border (index 0) holds the sentinel K.
+        # Outside the frame a point reads the sentinel bin K: never one of the part's colours,
+        # and a pair whose outer point is outside is no evidence of an outline.
         got = maps.bins.index_select(0, flat[:, p:].reshape(-1)).long()
         part = template.part_bins.index_select(0, got).view(n, 2, -1)
         outside = got.view(n, 2, -1)[:, 1] != maps.num_bins             # in the frame
