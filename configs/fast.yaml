@@ -5,8 +5,8 @@
 # gives 16.4 fps against 10.2 fps at the defaults; on the synthetic suite's first 200 frames
 # (6 clips x 3 seeds, tools/compare_configs.py) the mean 2D error is 1.1 px higher (13.9 px
 # against 12.8 px). Fourth session (the arm restart on in both): 11.4-13.8 fps against 9.0 fps.
-# Much of a frame's time is the fixed cost of its scoring rounds, so halving
-# the candidates again gains little.
+# Much of a frame's time is the fixed cost of its scoring rounds, so halving the candidates
+# again gains little.
 
 candidates: 128
 root_candidates: 128
