@@ -12,11 +12,12 @@ root_scale_search: 0.04      # relative range of the root's scale searched per f
 w_hist: 1.0                  # weight of the colour-histogram Bhattacharyya coefficient
 w_layout: 1.0                # weight of the per-pixel colour agreement with the deformed template
 w_foreground: 0.5            # weight of the share of foreground pixels under the template
-w_edge: 0.0                  # weight of the share of edge pairs along the template's long sides that cross its outline: inner point of the part's colours, outer not (0: off)
+w_edge: 0.2                  # weight of the share of edge pairs along the template's long sides that cross its outline: inner point of the part's colours, outer not (0: off)
 hidden_score: 0.15           # match credited for a template's share that cannot be seen (hidden by a nearer part, claimed, outside the frame)
 w_motion: 0.3                # motion prior: distance from the prediction, in search radii
 w_length: 0.6                # prior on changes of a limb's 2D foreshortening between frames
 w_depth: 0.2                 # continuity of each bone's depth between frames
+w_limits: 0.3                # joint limits of the legs: a knee bends one way, a thigh swings back only so far (0: off)
 torso_stiffness: 4.0         # how strongly neck / shoulders / hips keep their torso pose
 leg_restart: 0.35            # unexplained share of the foreground below the pelvis that makes the legs be tried again from the annotated pose (0: never)
 arm_restart: 0.2             # the same for the arms, in the box they can reach beside the torso, searched wider about the rest pose (0: never)

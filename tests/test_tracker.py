@@ -7,6 +7,8 @@ the first frame's joints still is about 11 px off on average; a working tracker 
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -61,9 +63,9 @@ def run(config: TrackerConfig, seq: dict, frames: int | None = None, device="cpu
     return out
 
 
-@pytest.mark.parametrize("w_edge", [0.0, 0.2], ids=["default", "edges"])
+@pytest.mark.parametrize("w_edge", [0.2, 0.0], ids=["default", "no_edges"])
 def test_recovers_the_2d_pose_of_a_synthetic_sequence(sequence, device, w_edge):
-    """At the defaults and with the edge term on (configs/edges.yaml)."""
+    """At the defaults (the edge term on) and with the edge term off (``w_edge: 0``)."""
     out = run(RECOVERY.replace(w_edge=w_edge), sequence, device=device)
     gt = sequence["gt"].joints2d                                           # (F, J, 2)
     err = np.linalg.norm(out["joints2d"] - gt, axis=-1)                    # (F, J)
@@ -195,11 +197,10 @@ def test_folded_limbs_come_back(sequence, part):
     match their colours about as well as limbs in place; with a background model that knows
     the scene behind them, the pair's restart puts them back.
 
-    The edge term is off here (``w_edge: 0``, the default), whatever the default becomes: the
-    test checks the restart on its own. With the edge term on (``configs/edges.yaml``), arms
-    folded on this short clip come back without the restart (5.6 px at frame 18) and with it
-    stay 23 px off; on the suite the arm restart is still worth 1.8 px with the edge term on
-    (docs/RESULTS.md, fifth session)."""
+    The edge term is off here (``w_edge: 0``; the default is 0.2): the test checks the
+    restart on its own. With the edge term on, arms folded on this short clip come back
+    without the restart (5.6 px at frame 18) and with it stay 23 px off; on the suite the arm
+    restart is still worth 1.8 px with the edge term on (docs/RESULTS.md, fifth session)."""
     from dataclasses import replace
 
     from torchtrack.bvh import load_bvh
@@ -251,3 +252,85 @@ def test_folded_limbs_come_back(sequence, part):
     # px without the restart, where they stay folded; arms 5.5, 4.9 and 16.5 px).
     assert errors[threshold, True] < 15.0 and errors[threshold, False] < 10.0, errors
     assert errors[threshold, True] < 0.5 * errors[0.0, True], errors
+
+
+def _limit_reference(bone, forward, thigh=None):
+    """tracker._leg_limit restated in numpy: how far past its limit a leg bone is, the penalty
+    ``1 - exp(-x^2 / 2)`` of that distance over 0.15."""
+    unit = bone / np.linalg.norm(bone, axis=-1, keepdims=True)
+    if thigh is None:
+        over = np.maximum(0.0, -0.4 - unit @ forward)
+    else:
+        back = (forward @ thigh) * thigh - forward
+        over = np.maximum(0.0, -(unit @ (back / np.linalg.norm(back))))
+    return 1 - np.exp(-0.5 * (over / 0.15) ** 2)
+
+
+def test_leg_limits_closed_form():
+    """The body faces -z (the camera) in the rest pose and turns with its hips; a thigh may
+    swing forward but back only to sin(angle) = 0.4; a knee bends only backwards."""
+    from torchtrack.tracker import _body_forward, _leg_limit
+
+    pelvis, spine = torch.zeros(3), torch.tensor([0.0, -0.3, 0.0])
+    hips = torch.tensor([[[-0.1, 0.0, 0.0]], [[0.1, 0.0, 0.0]]])          # (G=2, B=1, 3)
+    side = torch.tensor([-1.0, 1.0])                                     # right, left
+    torch.testing.assert_close(_body_forward(hips, side, pelvis, spine),
+                               torch.tensor([0.0, 0.0, -1.0]).expand(2, 1, 3))
+    yaw = math.radians(50)                   # turned about the vertical: forward turns along
+    turned = torch.tensor([[math.cos(yaw), 0.0, math.sin(yaw)]]) * 0.1
+    torch.testing.assert_close(_body_forward(torch.stack([-turned, turned]), side, pelvis, spine),
+                               torch.tensor([math.sin(yaw), 0.0, -math.cos(yaw)]).expand(2, 1, 3))
+
+    forward = torch.tensor([0.0, 0.0, -1.0]).view(1, 1, 3)
+    angles = torch.linspace(-math.pi / 2, math.pi / 2, 37)    # in the sagittal plane, 0: down
+    bones = torch.stack([torch.zeros(37), torch.cos(angles), torch.sin(angles)], -1)
+    thigh_pen = _leg_limit(bones.view(1, 1, 1, 37, 3), forward, None)[0, 0, 0]
+    np.testing.assert_allclose(thigh_pen.numpy(), _limit_reference(bones.numpy(), forward[0, 0]
+                                                                     .numpy()), atol=1e-6)
+    backward = torch.sin(angles) > 0.4 + 1e-3    # z > 0: behind the hip
+    assert (thigh_pen[~backward] == 0).all() and (thigh_pen[backward] > 0).all()
+    down = torch.tensor([0.0, 1.0, 0.0]).view(1, 1, 3)
+    shank_pen = _leg_limit(bones.view(1, 1, 1, 37, 3), forward, down)[0, 0, 0]
+    np.testing.assert_allclose(shank_pen.numpy(), _limit_reference(
+        bones.numpy(), forward[0, 0].numpy(), down[0, 0].numpy()), atol=1e-6)
+    bent_back, bent_forward = torch.sin(angles) > -1e-6, torch.sin(angles) < -1e-3
+    assert (shank_pen[bent_back] == 0).all() and (shank_pen[bent_forward] > 0).all()
+    assert float(shank_pen[0]) > 0.99                      # the shank folded up in front
+
+
+def test_leg_limits_rank_the_ankles_candidates(sequence):
+    """The wiring: an ankle's candidates, drawn alike with the limits on and off, differ in
+    total by exactly ``w_limits`` times the reference penalty of each candidate's shank, so
+    that of the two depth roots the one bending the knee forwards ranks lower."""
+    from torchtrack.cardboard import prepare_frame
+    from torchtrack.tracker import _IDX, _leg_context
+
+    frame = sequence["frames"][0]
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], RECOVERY)
+    totals = {}
+    for w in (0.0, 0.3):
+        tracker = build_tracker(RECOVERY.replace(w_limits=w))
+        model, state = tracker.initialise(frame, sequence["ann"], focal)
+        height, width = frame.shape[:2]
+        maps = prepare_frame(tracker.histogram.quantize(torch.from_numpy(frame)),
+                             depth_buffer=torch.full((height, width), math.inf))
+        hip, knee, ankle = (_IDX[f"r_{n}"] for n in ("hip", "knee", "ankle"))
+        cam = state.cam
+        leg = _leg_context(cam[hip].view(1, 1, 3), cam[knee].view(1, 1, 3), 2,
+                           torch.tensor([-1.0]), cam[0], cam[_IDX["spine"]])
+        placed = tracker._candidates(model, state, maps, (ankle,), state.uv[knee].view(1, 1, 2),
+                                     cam[knee].view(1, 1, 3), state.rot[knee].view(1, 1, 3, 3),
+                                     64, leg=leg)
+        totals[w] = placed
+    off, on = totals[0.0], totals[0.3]
+    torch.testing.assert_close(on.cam, off.cam)            # the same candidates
+    cam = off.cam.numpy().astype(np.float64)
+    knee_cam = state.cam[knee].numpy().astype(np.float64)
+    expected = 0.3 * _limit_reference(cam - knee_cam, leg[0][0, 0].numpy().astype(np.float64),
+                                      leg[1][0, 0].numpy().astype(np.float64))
+    np.testing.assert_allclose((off.total - on.total).numpy(), expected, atol=1e-5)
+    # The annotated leg hangs straight: of each pair of roots, the one with the ankle nearer
+    # the camera than the knee bends the knee forwards and is the one penalised.
+    in_front = cam[:, 2] < knee_cam[2] - 0.05
+    assert in_front.any() and (expected[in_front] > 0).all()
+    assert (expected[cam[:, 2] > knee_cam[2]] == 0).all()

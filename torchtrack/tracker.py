@@ -19,15 +19,17 @@ Per frame, parents before children:
    that claim the same pixels are resolved by trying both orders.
 
 Beyond the paper (weighted or switched in :class:`~torchtrack.config.TrackerConfig`): a
-per-pixel colour-layout term next to the histogram, an edge term (``w_edge``, off by default: pairs
-of points across each rectangle's long sides, the inner one of the part's colours, the outer
-one not; a template too small for its part lies inside its colour and loses it), foreground
-weighting, bounded motion / foreshortening / depth-velocity / torso-stiffness priors, beam
-search over limb chains, the root's scale searched per frame, both depth roots kept, a fixed
-low score for the share of a template that cannot be seen (``hidden_score``: a limb behind the
-body is not forced out), and self-recovery of lost limbs (``leg_restart``, ``arm_restart``:
-where a pair leaves the foreground it can reach unexplained, it is placed again from the
-annotated pose, see ``Tracker._restart``).
+per-pixel colour-layout term next to the histogram, an edge term (``w_edge``: pairs of points
+across each rectangle's long sides, the inner one of the part's colours, the outer one not; a
+template too small for its part lies inside its colour and loses it), foreground weighting,
+bounded motion / foreshortening / depth-velocity / torso-stiffness priors, the legs' joint
+limits (``w_limits``: of a knee's or an ankle's two depth roots, the one a body can take),
+beam search over limb chains, the root's scale searched per frame and its search widened
+while it matches poorly, both depth roots kept, a fixed low score for the share of a template
+that cannot be seen (``hidden_score``: a limb behind the body is not forced out), and
+self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair leaves the
+foreground it can reach unexplained, it is placed again from the annotated pose, see
+``Tracker._restart``).
 
 Conventions: see :mod:`torchtrack.skeleton` (axes, Euler order) and :mod:`torchtrack.camera`.
 Everything per frame lives in :class:`TrackState`; what is fixed for a video lives in
@@ -77,6 +79,11 @@ _EXPLAIN_WEIGHT = 2.0   # restarts: worth of explaining all the foreground a pai
 # arms lost are often raised or swinging, well away from it.
 _RESTART = {"legs": (_LEGS, 0, 0), "arms": (_ARMS, _IDX["neck"], 3)}
 _OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only this much nearer
+_ROOT_PRIOR = 2.25      # the root's motion prior's width, in search radii: at 1.5 it lost jumps
+#                         at take-off, where the pelvis turns from sinking to rising in a frame
+_ROOT_LOST = 0.25       # how far the root's recovery share spreads per poorly matched frame
+_HIP_EXTENSION = 0.4    # a thigh's largest backward component (of a unit vector): about 24 deg
+_LIMIT_SOFT = 0.15      # how far past a joint limit its penalty reaches 0.39 of w_limits
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
 
@@ -240,6 +247,48 @@ def _clamp_ratio(ratio: torch.Tensor) -> torch.Tensor:
     parallel to the image), which makes it the likeliest single value: measured on the
     synthetic clips, that prior is worth about 1 px of mean error over reflecting at 1."""
     return ratio.clamp(0.05, 1.0)
+
+
+def _body_forward(hip: torch.Tensor, side: torch.Tensor, pelvis: torch.Tensor,
+                  spine: torch.Tensor) -> torch.Tensor:
+    """The way the body faces (unit, camera frame) as one hip hypothesis sees it: the cross
+    product of the pelvis-to-left-hip direction (``side`` +1 for the left hip, -1 for the right)
+    and the pelvis-to-spine one; ``-z``, towards the camera, in the annotated rest pose.
+    ``hip`` ``(G, B, 3)``, ``side`` ``(G,)``, ``pelvis`` and ``spine`` ``(3,)``."""
+    lateral = side[:, None, None] * (hip - pelvis)
+    forward = torch.linalg.cross(lateral, (spine - pelvis).expand_as(lateral))
+    return forward / torch.linalg.vector_norm(forward, dim=-1, keepdim=True).clamp_min(1e-9)
+
+
+def _leg_limit(unit: torch.Tensor, forward: torch.Tensor,
+               thigh: torch.Tensor | None) -> torch.Tensor:
+    """The joint-limit penalty in ``[0, 1)`` of leg bones ``unit`` ``(G, B, 2, n, 3)`` (unit
+    vectors), given the body's ``forward`` and, for a shank, the ``thigh``'s direction, both
+    ``(G, B, 3)``. A thigh may swing forward freely but backward only so far (hip extension:
+    its forward component at least ``-_HIP_EXTENSION``); a knee bends one way only, the shank
+    towards the back of the thigh. The two depth roots of a leg bone look alike in the image,
+    and these limits, which every frame of the synthetic suite's motion capture keeps, tell
+    them apart where the legs leave the image plane."""
+    if thigh is None:
+        x = (unit * forward[:, :, None, None]).sum(-1)
+        over = (-_HIP_EXTENSION - x).clamp_min(0)
+    else:
+        back = (forward * thigh).sum(-1, keepdim=True) * thigh - forward
+        back = back / torch.linalg.vector_norm(back, dim=-1, keepdim=True).clamp_min(1e-9)
+        over = (-(unit * back[:, :, None, None]).sum(-1)).clamp_min(0)
+    return _bounded((over / _LIMIT_SOFT) ** 2)
+
+
+def _leg_context(hip: torch.Tensor, parent: torch.Tensor, depth: int, side: torch.Tensor,
+                 pelvis: torch.Tensor, spine: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """:func:`_leg_limit`'s ``(forward, thigh)`` for the knees (``depth`` 1, ``parent`` the
+    hips) or the ankles (``depth`` 2, ``parent`` the knees), each ``(G, B, 3)``."""
+    forward = _body_forward(hip, side, pelvis, spine)
+    if depth == 1:
+        return forward, None
+    thigh = parent - hip
+    return forward, thigh / torch.linalg.vector_norm(thigh, dim=-1, keepdim=True).clamp_min(1e-9)
 
 
 def _bounded(x2: torch.Tensor) -> torch.Tensor:
@@ -453,7 +502,13 @@ class Tracker(nn.Module):
         return new
 
     def _track_root(self, model, state, maps, uv, cam, rot, scores) -> None:
-        """The pelvis: translation and scale search, scored with the torso held rigid."""
+        """The pelvis: translation and scale search, scored with the torso held rigid.
+
+        A quarter of the candidates is drawn about the last position, the rest about the
+        predicted one; once the pelvis has matched poorly for ``weak`` frames, the last quarter
+        spreads wider by ``_ROOT_LOST`` spine lengths per frame (up to four) and the motion
+        prior weakens to ``1 / (1 + weak)`` of its weight: a pelvis left behind at a jump's
+        take-off finds the body again (the README demo's clip)."""
         cfg = self.config
         n = cfg.root_candidates
         dev, dt = state.uv.device, state.uv.dtype
@@ -466,8 +521,11 @@ class Tracker(nn.Module):
         sigma = 0.08 * spine_px + 0.7 * speed + 1.0 + 2.0 * state.weak[0].clamp(max=5)
         pred = state.uv[0] + 0.8 * state.vel[0]
         noise = torch.randn(n, 2, generator=g, device=dev, dtype=dt)
-        centre = torch.where(torch.arange(n, device=dev)[:, None] < n // 4, state.uv[0], pred)
-        cand = centre + noise * sigma
+        weak = state.weak[0].clamp(max=4)
+        index = torch.arange(n, device=dev)[:, None]
+        centre = torch.where(index < n // 4, state.uv[0], pred)
+        spread = torch.where(index >= n - n // 4, sigma + _ROOT_LOST * spine_px * weak, sigma)
+        cand = centre + noise * spread
         cand[0] = pred
         scale = s_prev * (1 + cfg.root_scale_search * (2 * torch.rand(n, generator=g, device=dev,
                                                                        dtype=dt) - 1))
@@ -481,9 +539,10 @@ class Tracker(nn.Module):
             pair = model.groups["root"] = TemplateGroup(
                 (model.templates[ROOT], model.templates[_IDX["spine"] - 1]))
         match = self._score(model, maps, pair, rotation, root_cam.repeat(2, 1)).view(2, n).mean(0)
-        d2 = ((cand - pred) ** 2).sum(-1) / (sigma * 1.5) ** 2
+        d2 = ((cand - pred) ** 2).sum(-1) / (sigma * _ROOT_PRIOR) ** 2
         ds2 = ((scale - s_prev) / (s_prev * max(cfg.root_scale_search, 1e-3) * 0.5)) ** 2
-        total = match - cfg.w_motion * _bounded(d2) - 0.5 * cfg.w_depth * _bounded(ds2)
+        total = (match - cfg.w_motion / (1 + weak) * _bounded(d2)
+                 - 0.5 * cfg.w_depth * _bounded(ds2))
         best = int(torch.argmax(total))
         uv[0] = cand[best]
         cam[0] = root_cam[best]
@@ -512,7 +571,8 @@ class Tracker(nn.Module):
                     joints: tuple[int, ...], parent_uv: torch.Tensor, parent_cam: torch.Tensor,
                     parent_rot: torch.Tensor, n: int,
                     around: tuple[torch.Tensor, torch.Tensor] | None = None,
-                    spread: float = 0.3) -> _Placed:
+                    spread: float = 0.3,
+                    leg: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> _Placed:
         """Draw, lift (both depth roots), pose (IK) and score candidates of ``G`` joints at once.
 
         The joints (one, or a left / right pair such as both elbows) share their search
@@ -525,6 +585,9 @@ class Tracker(nn.Module):
             n: 2D candidates per parent hypothesis.
             around: ``(theta, ratio)`` each ``(G, B)``: refine around these instead (a fine
                 pass after a coarse one), with ``spread`` times the usual search spread.
+            leg: for a knee or an ankle, ``(forward, thigh)`` of each parent hypothesis,
+                ``(G, B, 3)`` unit vectors (``thigh`` None for a knee): the joint limits of
+                :func:`_leg_limit` then apply.
 
         Returns:
             :class:`_Placed` with ``M = G * B * 2n`` candidates ordered ``(G, B, root, n)``.
@@ -622,6 +685,9 @@ class Tracker(nn.Module):
         total = (match.view(g, b, 2, n) - cfg.w_motion * _bounded(d2)
                  - cfg.w_length * _bounded(l2) - cfg.w_depth * _bounded(z2d))
         total = total - 0.3 * (~feasible)[:, :, None, :].to(dt)
+        if leg is not None and cfg.w_limits > 0:
+            unit = bone / length[:, None, None, None, None]
+            total = total - cfg.w_limits * _leg_limit(unit, *leg)
         if name in _STIFF:
             da = ((ang - state.angles[segs][:, None, None, None]) / 0.12) ** 2
             total = total - 0.1 * cfg.torso_stiffness * _bounded(da.sum(-1))
@@ -661,13 +727,21 @@ class Tracker(nn.Module):
                       zeros, zeros, zeros, zeros)
         acc = uv.new_zeros(g, 1)                    # (G, B) summed score of each hypothesis
         offsets = torch.arange(g, device=uv.device)[:, None]
+        # Legs: the body's forward direction per hip hypothesis, for the joint limits.
+        legs = chains[0] in _LEGS
+        side = uv.new_tensor([1.0 if chain == _LEGS[1] else -1.0 for chain in chains])
+        body = (cam[0], cam[_IDX["spine"]])
+        hip_cam = None                              # (G, B, 3) the hip of each hypothesis
         levels, tops, backs = [], [], []
         for depth, joints in enumerate(zip(*chains)):
             b = acc.shape[1]
             n_coarse = self._counts(JOINTS[joints[0]])[0]
+            leg = None
+            if legs and depth > 0:
+                leg = _leg_context(hip_cam, hyp.cam.view(g, b, 3), depth, side, *body)
             placed = self._candidates(model, state, maps, joints, hyp.uv.view(g, b, 2),
                                       hyp.cam.view(g, b, 3), hyp.rot.view(g, b, 3, 3),
-                                      max(8, n_coarse // b))
+                                      max(8, n_coarse // b), leg=leg)
             per = placed.total.shape[0] // (g * b)
             total = acc.repeat_interleave(per, 1) + placed.total.view(g, b * per)  # (G, B per)
             keep = 1 if depth == len(chains[0]) - 1 else min(cfg.beam, total.shape[1])
@@ -677,6 +751,10 @@ class Tracker(nn.Module):
             tops.append(flat)
             backs.append(top // per)                # each kept one's parent hypothesis
             hyp, acc = placed.pick(flat.reshape(-1)), total.gather(1, top)
+            if depth == 0:
+                hip_cam = hyp.cam.view(g, -1, 3)
+            else:
+                hip_cam = hip_cam.gather(1, backs[-1][..., None].expand(-1, -1, 3))
         # Back-track the best path of each chain from the single survivor of its last level.
         chosen = [None] * len(chains[0])
         k = torch.zeros(g, 1, dtype=torch.long, device=uv.device)
@@ -692,10 +770,14 @@ class Tracker(nn.Module):
                 around = (torch.atan2(d[:, 1], d[:, 0])[:, None], best.ratio[:, None])
             else:
                 around = (best.theta[:, None], best.ratio[:, None])
+            leg = None
+            if legs and depth > 0:
+                hips = cam[[chain[0] for chain in chains]][:, None]
+                leg = _leg_context(hips, cam[par][:, None], depth, side, *body)
             fine = self._candidates(model, state, maps, joints, uv[par][:, None],
                                     cam[par][:, None], rot[par][:, None],
                                     self._counts(JOINTS[joints[0]])[1],
-                                    around=around)
+                                    around=around, leg=leg)
             totals = fine.total.view(g, -1)
             pick = torch.argmax(totals, 1)
             best_total = totals.gather(1, pick[:, None])[:, 0]
