@@ -5,6 +5,8 @@
 # gives 16.4 fps against 10.2 fps at the defaults; on the synthetic suite's first 200 frames
 # (6 clips x 3 seeds, tools/compare_configs.py) the mean 2D error is 1.1 px higher (13.9 px
 # against 12.8 px). Fourth session (the arm restart on in both): 11.4-13.8 fps against 9.0 fps.
+# Sixth session (the edge term and joint limits on in both): 13.1 fps against 7.8 fps, and
+# 11.51 px against 11.31 px on that protocol.
 # Much of a frame's time is the fixed cost of its scoring rounds, so halving the candidates
 # again gains little.
 
