@@ -727,10 +727,11 @@ class Tracker(nn.Module):
                       zeros, zeros, zeros, zeros)
         acc = uv.new_zeros(g, 1)                    # (G, B) summed score of each hypothesis
         offsets = torch.arange(g, device=uv.device)[:, None]
-        # Legs: the body's forward direction per hip hypothesis, for the joint limits.
+        # Legs: the joint limits need each hypothesis's hip (for the body's forward direction).
         legs = chains[0] in _LEGS
-        side = uv.new_tensor([1.0 if chain == _LEGS[1] else -1.0 for chain in chains])
-        body = (cam[0], cam[_IDX["spine"]])
+        if legs:
+            side = uv.new_tensor([1.0 if chain == _LEGS[1] else -1.0 for chain in chains])
+            body = (cam[0], cam[_IDX["spine"]])
         hip_cam = None                              # (G, B, 3) the hip of each hypothesis
         levels, tops, backs = [], [], []
         for depth, joints in enumerate(zip(*chains)):
@@ -751,10 +752,9 @@ class Tracker(nn.Module):
             tops.append(flat)
             backs.append(top // per)                # each kept one's parent hypothesis
             hyp, acc = placed.pick(flat.reshape(-1)), total.gather(1, top)
-            if depth == 0:
-                hip_cam = hyp.cam.view(g, -1, 3)
-            else:
-                hip_cam = hip_cam.gather(1, backs[-1][..., None].expand(-1, -1, 3))
+            if legs:
+                hip_cam = (hyp.cam.view(g, -1, 3) if depth == 0 else
+                           hip_cam.gather(1, backs[-1][..., None].expand(-1, -1, 3)))
         # Back-track the best path of each chain from the single survivor of its last level.
         chosen = [None] * len(chains[0])
         k = torch.zeros(g, 1, dtype=torch.long, device=uv.device)
