@@ -99,8 +99,10 @@ def _check(cfg: TrackerConfig, source: str) -> None:
             raise UserError(f"{source}: {name} must be between 0 (never) and 1")
     if not 0.0 < cfg.torso_share <= 1.0:
         raise UserError(f"{source}: torso_share must be above 0 and at most 1")
-    if cfg.w_edge < 0:
-        raise UserError(f"{source}: w_edge must be 0 (off) or more")
+    for name in ("w_hist", "w_layout", "w_foreground", "w_edge", "w_motion", "w_length",
+                 "w_depth", "w_limits", "torso_stiffness"):
+        if getattr(cfg, name) < 0:
+            raise UserError(f"{source}: {name} must be 0 (off) or more")
     if not 0.0 <= cfg.hidden_score <= 1.0:
         raise UserError(f"{source}: hidden_score must be between 0 and 1")
     if cfg.threads < 0:
