@@ -5,6 +5,7 @@ candidates: 512              # 2D candidate positions per joint and frame
 root_candidates: 256         # candidates for the pelvis (translation and scale)
 torso_share: 0.4             # share of candidates for spine, neck, head, shoulders and hips (searched narrowly)
 beam: 2                      # hypotheses kept per level of a limb chain (shoulder->elbow->wrist)
+turn_candidates: 64          # turns of the body about its vertical axis tried per frame, shoulders and hips together (0: off)
 template_pixels: 384         # cardboard pixels stored per segment
 eval_pixels: 256             # of them, scored per candidate (a fixed random subset)
 fov_deg: 60.0                # horizontal field of view assumed without focal_px / calibration

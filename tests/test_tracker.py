@@ -197,10 +197,13 @@ def test_folded_limbs_come_back(sequence, part):
     match their colours about as well as limbs in place; with a background model that knows
     the scene behind them, the pair's restart puts them back.
 
-    The edge term is off here (``w_edge: 0``; the default is 0.2): the test checks the
-    restart on its own. With the edge term on, arms folded on this short clip come back
-    without the restart (5.6 px at frame 18) and with it stay 23 px off; on the suite the arm
-    restart is still worth 1.8 px with the edge term on (docs/RESULTS.md, fifth session)."""
+    The edge term and the body's turn are off here (``w_edge: 0``, ``turn_candidates: 0``;
+    the defaults are 0.2 and 64): the test checks the restart on its own (with the turn on,
+    the legs never folded are 13.2 px off at frame 18 instead of 5.2: a crouch looks like
+    hips turned, see docs/RESULTS.md, seventh session). With the edge term on, arms folded
+    on this short clip come back without the restart (5.6 px at frame 18) and with it stay 23
+    px off; on the suite the arm restart is still worth 1.8 px with the edge term on
+    (docs/RESULTS.md, fifth session)."""
     from dataclasses import replace
 
     from torchtrack.bvh import load_bvh
@@ -219,7 +222,7 @@ def test_folded_limbs_come_back(sequence, part):
     errors = {}
     for restart, fold in ((threshold, False), (threshold, True), (0.0, True)):
         settings = {"leg_restart": 0.0, "arm_restart": 0.0, setting: restart}
-        tracker = build_tracker(RECOVERY.replace(w_edge=0.0, **settings))
+        tracker = build_tracker(RECOVERY.replace(w_edge=0.0, turn_candidates=0, **settings))
         model, state = tracker.initialise(frames[0], sequence["ann"], focal)
         for frame in frames[1:10]:
             state = tracker.step(model, state, frame)
@@ -334,3 +337,89 @@ def test_leg_limits_rank_the_ankles_candidates(sequence):
     in_front = cam[:, 2] < knee_cam[2] - 0.05
     assert in_front.any() and (expected[in_front] > 0).all()
     assert (expected[cam[:, 2] > knee_cam[2]] == 0).all()
+
+
+def test_turn_closed_form(sequence):
+    """The body's turn (``Tracker._turned``): both shoulders (hips) keep their bone lengths and
+    turn about the parent's vertical axis (y in its frame) by exactly the angle asked, which
+    the heading of the line between them (``_yaw``) reads back: an offset ``(x, y, z)`` goes
+    to ``(c x + s z, y, -s x + c z)``; each segment's rest axis points along its new bone."""
+    from torchtrack.skeleton import REST_AXIS, REST_SIGN
+    from torchtrack.tracker import _TURN_PAIRS
+    from torchtrack.tracker import _wrap as wrap
+    from torchtrack.tracker import _yaw as yaw
+
+    frame = sequence["frames"][0]
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], RECOVERY)
+    tracker = build_tracker(RECOVERY.replace(turn_candidates=16))
+    model, state = tracker.initialise(frame, sequence["ann"], focal)
+    delta = torch.tensor([0.0, 0.3, -0.5, 2.0])
+    for pair, parent in zip(_TURN_PAIRS, ("neck", "pelvis")):
+        p = JOINTS.index(parent)
+        cam, rot, _ = tracker._turned(model, state, state.cam, state.rot, pair, delta)
+        torch.testing.assert_close(cam[0], state.cam[list(pair)])
+        lengths = model.bone_lengths[[j - 1 for j in pair]]
+        torch.testing.assert_close(torch.linalg.vector_norm(cam - state.cam[p], dim=-1),
+                                   lengths.expand(4, 2))
+        before = (state.cam[list(pair)] - state.cam[p]) @ state.rot[p]       # parent's frame
+        for k in range(4):
+            moved = state.cam.clone()
+            moved[list(pair)] = cam[k]
+            torch.testing.assert_close(wrap(yaw(moved, state.rot, pair)
+                                            - yaw(state.cam, state.rot, pair)),
+                                       wrap(delta[k]), atol=1e-5, rtol=0)
+            c, s = math.cos(float(delta[k])), math.sin(float(delta[k]))
+            expected = torch.stack([c * before[:, 0] + s * before[:, 2], before[:, 1],
+                                    -s * before[:, 0] + c * before[:, 2]], -1)
+            torch.testing.assert_close((cam[k] - state.cam[p]) @ state.rot[p], expected,
+                                       atol=1e-6, rtol=0)
+            for side in range(2):
+                seg = pair[side] - 1
+                axis = torch.zeros(3)
+                axis[REST_AXIS[seg]] = float(REST_SIGN[seg])
+                bone = cam[k, side] - state.cam[p]
+                torch.testing.assert_close(rot[k, side] @ axis, bone / bone.norm(),
+                                           atol=1e-5, rtol=0)
+        # The parent placed elsewhere this frame, leaning: the turned offsets go with it.
+        lean = torch.tensor([[1.0, 0.0, 0.0], [0.0, math.cos(0.4), -math.sin(0.4)],
+                             [0.0, math.sin(0.4), math.cos(0.4)]])
+        now_rot, now_cam = state.rot.clone(), state.cam + torch.tensor([0.1, -0.05, 0.3])
+        now_rot[p] = lean @ state.rot[p]
+        cam2, _, _ = tracker._turned(model, state, now_cam, now_rot, pair, delta[1:2])
+        c, s = math.cos(0.3), math.sin(0.3)
+        local = torch.stack([c * before[:, 0] + s * before[:, 2], before[:, 1],
+                             -s * before[:, 0] + c * before[:, 2]], -1)
+        torch.testing.assert_close(cam2[0], now_cam[p] + local @ now_rot[p].T, atol=1e-6, rtol=0)
+
+
+@pytest.mark.slow
+def test_turn_follows_a_body_seen_side_on(shared, tmp_path):
+    """The synthetic suite's walk (seed 0): the subject turns from facing the camera to side-on
+    over frames 15-45 and walks across the view in profile. Searched about the body's turn
+    (``turn_candidates``), the shoulders narrow as the ground truth's do and the 2D error of
+    the side-on frames falls (measured over frames 45-149: the shoulder line's length 25.6 ->
+    3.9 px off, the mean 2D error 18.3 -> 15.3 px; over seeds 0-5 the whole clip's mean fell
+    13.9 -> 11.3 px, docs/RESULTS.md)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import make_suite
+
+    assert make_suite.main([str(tmp_path), "--only", "walk", "--quiet",
+                            "--data", str(shared / "data")]) == 0
+    seq = tmp_path / "walk"
+    reader = VideoReader(seq / "video.mp4")
+    clip = {"frames": [img for _, img in reader.frames()], "size": reader.size,
+            "ann": load_init(seq / "INIT.json", reader.size)}
+    gt = read_results(seq / "gt").joints2d
+    r, l = JOINTS.index("r_shoulder"), JOINTS.index("l_shoulder")
+    width = np.linalg.norm(gt[:, l] - gt[:, r], axis=-1)
+    found = {}
+    for n in (0, 64):
+        out = run(TrackerConfig(turn_candidates=n), clip)["joints2d"]
+        found[n] = (np.abs(np.linalg.norm(out[:, l] - out[:, r], axis=-1) - width)[45:].mean(),
+                    np.linalg.norm(out - gt, axis=-1)[45:].mean())
+    assert width[45:].mean() < 0.4 * width[0]                  # side-on
+    assert found[64][0] < 0.7 * found[0][0], found
+    assert found[64][1] < found[0][1] - 1.0, found

@@ -29,6 +29,7 @@ class TrackerConfig:
     root_candidates: int = 256      # candidates for the pelvis (translation and scale)
     torso_share: float = 0.4        # share of candidates for spine, neck, head, shoulders and hips (searched narrowly)
     beam: int = 2                   # hypotheses kept per level of a limb chain (shoulder->elbow->wrist)
+    turn_candidates: int = 64       # turns of the body about its vertical axis tried per frame, shoulders and hips together (0: off)
     template_pixels: int = 384      # cardboard pixels stored per segment
     eval_pixels: int = 256          # of them, scored per candidate (a fixed random subset)
     fov_deg: float = 60.0           # horizontal field of view assumed without focal_px / calibration
@@ -89,6 +90,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
                  "restart_every"):
         if getattr(cfg, name) < 1:
             raise UserError(f"{source}: {name} must be at least 1")
+    if cfg.turn_candidates < 0:
+        raise UserError(f"{source}: turn_candidates must be 0 (off) or more")
     if cfg.eval_pixels > cfg.template_pixels:
         raise UserError(f"{source}: eval_pixels ({cfg.eval_pixels}) cannot exceed template_pixels "
                         f"({cfg.template_pixels})")

@@ -29,7 +29,8 @@ while it matches poorly, both depth roots kept, a fixed low score for the share 
 that cannot be seen (``hidden_score``: a limb behind the body is not forced out), and
 self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair leaves the
 foreground it can reach unexplained, it is placed again from the annotated pose, see
-``Tracker._restart``).
+``Tracker._restart``), and the body's turn about its vertical axis (``turn_candidates``:
+shoulders and hips turned together before the limbs are searched, see ``Tracker._turn``).
 
 Conventions: see :mod:`torchtrack.skeleton` (axes, Euler order) and :mod:`torchtrack.camera`.
 Everything per frame lives in :class:`TrackState`; what is fixed for a video lives in
@@ -84,6 +85,12 @@ _ROOT_PRIOR = 2.25      # the root's motion prior's width, in search radii: at 1
 _ROOT_LOST = 0.25       # how far the root's recovery share spreads per poorly matched frame
 _HIP_EXTENSION = 0.4    # a thigh's largest backward component (of a unit vector): about 24 deg
 _LIMIT_SOFT = 0.15      # how far past a joint limit its penalty reaches 0.39 of w_limits
+_TURN_PAIRS = ((_IDX["r_shoulder"], _IDX["l_shoulder"]), (_IDX["r_hip"], _IDX["l_hip"]))
+_BELOW = {j: (j + 1, j + 2) for pair in _TURN_PAIRS for j in pair}   # a limb chain's joints
+_TURN_SIGMA = 0.06      # the spread of the body's turn between frames about its last turn (rad)
+_TURN_KEEP = 0.8        # the share of this frame's turn predicted for the next
+_HIPS_FOLLOW = 0.5      # the share of the hips' heading gap to the shoulders' closed per frame
+_TURN_WIDE = 0.6        # the body's largest turn per frame searched (radians, about 34 deg)
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
 
@@ -168,6 +175,8 @@ class TrackState:
         background: ``(H, W, 3)`` float background estimate, or None.
         bg_known: ``(H, W)`` bool, where the background has been seen.
         generator: the random source of the candidate sampling.
+        turn: ``()`` how far the body turned about its vertical axis last frame, radians
+            (:meth:`Tracker._turn`), or None (not tracked).
     """
     frame: int
     uv: torch.Tensor
@@ -181,6 +190,7 @@ class TrackState:
     background: torch.Tensor | None
     bg_known: torch.Tensor | None
     generator: torch.Generator
+    turn: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -479,16 +489,19 @@ class Tracker(nn.Module):
             self._commit(model, maps, j, placed, int(torch.argmax(placed.total)), uv, cam, rot,
                          angles, scores)
         pose = (uv, cam, rot, angles, scores)
-        # Restarts (see _restart): the arms one frame after the legs, to spread the cost.
         cfg = self.config
+        # The limbs are searched about the body as it turns (off with turn_candidates 0).
+        about = (self._turn(model, state, maps, uv, cam, rot) if cfg.turn_candidates > 0
+                 else state)
+        # Restarts (see _restart): the arms one frame after the legs, to spread the cost.
         due = ((state.frame + 1) % cfg.restart_every if fg is not None else -1)
         for part, threshold, when in (("arms", cfg.arm_restart, 1 % cfg.restart_every),
                                       ("legs", cfg.leg_restart, 0)):
             before = maps.depth.clone() if threshold > 0 and due == when else None
             right, left = _RESTART[part][0]
-            self._track_pair(model, state, maps, right, left, *pose)
+            self._track_pair(model, about, maps, right, left, *pose)
             if before is not None:
-                self._restart(model, state, maps, fg, part, threshold, before, *pose)
+                self._restart(model, about, maps, fg, part, threshold, before, *pose)
 
         vel = uv - state.uv
         parents = torch.tensor((0,) + PARENTS[1:], device=device)
@@ -496,7 +509,7 @@ class Tracker(nn.Module):
         dz_vel = rel_z - (state.cam[:, 2] - state.cam[parents, 2])
         weak = torch.where(scores < 0.45, state.weak + 1, torch.zeros_like(state.weak))
         new = replace(state, frame=state.frame + 1, uv=uv, cam=cam, rot=rot, angles=angles,
-                      vel=vel, dz_vel=dz_vel, scores=scores, weak=weak)
+                      vel=vel, dz_vel=dz_vel, scores=scores, weak=weak, turn=about.turn)
         if state.background is not None:
             new = self._update_background(new, maps, img_f)
         return new
@@ -547,6 +560,99 @@ class Tracker(nn.Module):
         uv[0] = cand[best]
         cam[0] = root_cam[best]
         scores[0] = match[best]
+
+    def _turn(self, model: TrackModel, state: TrackState, maps: FrameMaps, uv, cam,
+              rot) -> TrackState:
+        """The body turning about its vertical axis (beyond the paper): the prediction the
+        shoulders and hips are then searched about.
+
+        A shoulder or a hip searched alone barely moves: its rectangle lies on the shirt
+        whatever its foreshortening, and its priors hold it. Here both shoulders and both hips
+        turn together by one angle about their parent's vertical axis (the neck's, the
+        pelvis's), ``turn_candidates`` angles about last frame's turn, a quarter of them
+        anywhere within ``_TURN_WIDE``; each is scored by the four rectangles together with the
+        upper arms and thighs hanging from them as last frame, less a motion prior on the
+        change of turn. The best becomes the returned state's last pose of those joints (the
+        limbs below them moved along), with no velocity of their own, so that the limb chains
+        search about the turned body; ``_TURN_KEEP`` of it is the next frame's predicted turn.
+        """
+        cfg = self.config
+        n = cfg.turn_candidates
+        dev, dt = state.uv.device, state.uv.dtype
+        gen = state.generator
+        f = model.focal_px
+        c = torch.tensor(model.principal_px, dtype=dt, device=dev)
+        last = state.turn if state.turn is not None else state.uv.new_zeros(())
+        sigma = _TURN_SIGMA + 0.5 * last.abs()
+        delta = last + sigma * torch.randn(n, generator=gen, device=dev, dtype=dt)
+        wide = n // 4
+        if wide:
+            delta[n - wide:] = (torch.rand(wide, generator=gen, device=dev, dtype=dt) * 2
+                                - 1) * _TURN_WIDE
+        delta[0] = last
+        if n > 1:
+            delta[1] = 0.0
+        rotations, origins, segs = [], [], []
+        for pair in _TURN_PAIRS:
+            p = PARENTS[pair[0]]
+            joint_cam, r_glob, _ = self._turned(model, state, cam, rot, pair, delta)
+            limbs = [j + 1 for j in pair]             # the elbows (knees) below them
+            rotations += [r_glob.transpose(0, 1).reshape(2 * n, 3, 3),
+                          state.rot[limbs][:, None].expand(2, n, 3, 3).reshape(2 * n, 3, 3)]
+            origins += [cam[p].expand(2 * n, 3), joint_cam.transpose(0, 1).reshape(2 * n, 3)]
+            segs += [j - 1 for j in pair] + [j - 1 for j in limbs]
+        key = ("turn",)
+        group = model.groups.get(key)
+        if group is None:
+            group = model.groups[key] = TemplateGroup(tuple(model.templates[s] for s in segs))
+        match = self._score(model, maps, group, torch.cat(rotations),
+                            torch.cat(origins)).view(len(segs), n).mean(0)
+        prior = ((delta - last) / (2 * sigma)) ** 2
+        best = delta[int(torch.argmax(match - cfg.w_motion * _bounded(prior)))]
+
+        # The hips also close _HIPS_FOLLOW of their heading's gap to the shoulders' (each in
+        # its parent's frame): the arms are better evidence of a turn than the thighs, which a
+        # crouch narrows as a turn does.
+        shoulders, hips = _TURN_PAIRS
+        gap = _wrap(_yaw(state.cam, state.rot, shoulders) - _yaw(state.cam, state.rot, hips))
+        chosen = {shoulders: best, hips: best + _HIPS_FOLLOW * gap}
+        t_uv, t_cam, t_rot = state.uv.clone(), state.cam.clone(), state.rot.clone()
+        t_ang, t_vel, t_dz = state.angles.clone(), state.vel.clone(), state.dz_vel.clone()
+        for pair in _TURN_PAIRS:
+            p = PARENTS[pair[0]]
+            joint_cam, r_glob, ang = (x[0] for x in self._turned(model, state, cam, rot, pair,
+                                                                 chosen[pair].view(1)))
+            for side, j in enumerate(pair):
+                new_cam = joint_cam[side]
+                new_uv = f * new_cam[:2] / new_cam[2] + c
+                d_cam = (new_cam - cam[p]) - (state.cam[j] - state.cam[p])
+                d_uv = (new_uv - uv[p]) - (state.uv[j] - state.uv[p])
+                below = [j] + list(_BELOW[j])
+                t_cam[below] += d_cam
+                t_uv[below] += d_uv
+                t_vel[below] += t_vel[p] - t_vel[j]
+                t_dz[j] = 0.0
+                t_rot[j] = r_glob[side]
+                t_ang[j - 1] = ang[side]
+        return replace(state, uv=t_uv, cam=t_cam, rot=t_rot, angles=t_ang, vel=t_vel,
+                       dz_vel=t_dz, turn=_TURN_KEEP * best)
+
+    @staticmethod
+    def _turned(model: TrackModel, state: TrackState, cam, rot, pair: tuple[int, int],
+                delta: torch.Tensor):
+        """Joints ``pair`` (both shoulders or both hips) as last frame about their parent,
+        turned by each of ``delta (n,)`` about the parent's vertical axis, the parent placed
+        as now: ``(cam (n, 2, 3), global rotation (n, 2, 3, 3), angles (n, 2, 3))``."""
+        p = PARENTS[pair[0]]
+        cos, sin = torch.cos(delta), torch.sin(delta)
+        zero, one = torch.zeros_like(cos), torch.ones_like(cos)
+        turn_y = torch.stack([cos, zero, sin, zero, one, zero, -sin, zero, cos],
+                             -1).view(-1, 1, 3, 3)                                # (n, 1, 3, 3)
+        grp = _group(model, pair)
+        offset = (state.cam[list(pair)] - state.cam[p]) @ state.rot[p]          # (2, 3) R^T x
+        bone = (turn_y @ offset[None, :, :, None])[..., 0]                        # (n, 2, 3)
+        ang, r_local = segment_ik(bone, grp.axis, grp.sign.view(1, 2))
+        return cam[p] + bone @ rot[p].T, rot[p] @ r_local, ang
 
     def _score(self, model: TrackModel, maps: FrameMaps, rect: int | TemplateGroup,
                rotation: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
@@ -859,7 +965,10 @@ class Tracker(nn.Module):
         leave at least ``threshold`` (``leg_restart`` / ``arm_restart``) of the foreground they
         can reach unexplained, place them again as if the last frame had shown them as annotated
         (hanging from this frame's pelvis or neck, at rest; the arms searched as widely as
-        after three poor frames, see ``_RESTART``), and keep whichever placement scores better,
+        after three poor frames, see ``_RESTART``; with ``turn_candidates`` on, the shoulders
+        or hips keep the body's turn and only the limbs below them are put at rest: reset to
+        the frontal annotation, a body seen side-on lost its turn at every restart), and keep
+        whichever placement scores better,
         counting the six joints' match plus ``_EXPLAIN_WEIGHT`` times the share of that
         foreground explained.
 
@@ -887,6 +996,17 @@ class Tracker(nn.Module):
         rest_uv[joints] = uv[c] + offsets * (model.root_scale / s_now)
         rest_cam[joints] = cam[c] + torch.cat([offsets * model.root_scale,
                                                offsets.new_zeros(len(joints), 1)], 1)
+        if self.config.turn_candidates > 0:
+            # The body's turn stays: only the limbs below the shoulders (hips) restart.
+            for chain in pair:
+                first, below = chain[0], list(chain[1:])
+                p = PARENTS[first]
+                rel_uv = model.init_uv[below] - model.init_uv[first]
+                rest_uv[first] = uv[p] + state.uv[first] - state.uv[p]
+                rest_cam[first] = cam[p] + state.cam[first] - state.cam[p]
+                rest_uv[below] = rest_uv[first] + rel_uv * (model.root_scale / s_now)
+                rest_cam[below] = rest_cam[first] + torch.cat(
+                    [rel_uv * model.root_scale, rel_uv.new_zeros(len(below), 1)], 1)
         still = [c] + joints
         vel, dz_vel, weak = state.vel.clone(), state.dz_vel.clone(), state.weak.clone()
         vel[still], dz_vel[still], weak[joints] = 0, 0, spread
@@ -971,6 +1091,19 @@ class Tracker(nn.Module):
                 state.cam.detach().cpu().double().numpy(),
                 torch.rad2deg(state.angles).detach().cpu().double().numpy(),
                 state.scores.clamp(0, 1).detach().cpu().double().numpy())
+
+
+def _yaw(cam: torch.Tensor, rot: torch.Tensor, pair: tuple[int, int]) -> torch.Tensor:
+    """The heading ``()`` of the line from joint ``pair[0]`` to ``pair[1]`` (right to left)
+    in the xz plane of their parent's frame: turning both by ``d`` (``Tracker._turned``) adds
+    ``d`` to it."""
+    v = (cam[pair[1]] - cam[pair[0]]) @ rot[PARENTS[pair[0]]]
+    return torch.atan2(-v[2], v[0])
+
+
+def _wrap(angle: torch.Tensor) -> torch.Tensor:
+    """Angles to ``(-pi, pi]``."""
+    return torch.atan2(torch.sin(angle), torch.cos(angle))
 
 
 def _mask_from_points(uv: torch.Tensor, height: int, width: int) -> torch.Tensor:
