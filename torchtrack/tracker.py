@@ -576,19 +576,14 @@ class Tracker(nn.Module):
         limbs below them moved along), with no velocity of their own, so that the limb chains
         search about the turned body; ``_TURN_KEEP`` of it is the next frame's predicted turn.
         """
-        cfg = self.config
-        n = cfg.turn_candidates
-        dev, dt = state.uv.device, state.uv.dtype
-        gen = state.generator
-        f = model.focal_px
-        c = torch.tensor(model.principal_px, dtype=dt, device=dev)
+        n = self.config.turn_candidates
+        like = dict(generator=state.generator, dtype=state.uv.dtype, device=state.uv.device)
         last = state.turn if state.turn is not None else state.uv.new_zeros(())
         sigma = _TURN_SIGMA + 0.5 * last.abs()
-        delta = last + sigma * torch.randn(n, generator=gen, device=dev, dtype=dt)
+        delta = last + sigma * torch.randn(n, **like)
         wide = n // 4
         if wide:
-            delta[n - wide:] = (torch.rand(wide, generator=gen, device=dev, dtype=dt) * 2
-                                - 1) * _TURN_WIDE
+            delta[n - wide:] = (torch.rand(wide, **like) * 2 - 1) * _TURN_WIDE
         delta[0] = last
         if n > 1:
             delta[1] = 0.0
@@ -608,7 +603,7 @@ class Tracker(nn.Module):
         match = self._score(model, maps, group, torch.cat(rotations),
                             torch.cat(origins)).view(len(segs), n).mean(0)
         prior = ((delta - last) / (2 * sigma)) ** 2
-        best = delta[int(torch.argmax(match - cfg.w_motion * _bounded(prior)))]
+        best = delta[int(torch.argmax(match - self.config.w_motion * _bounded(prior)))]
 
         # The hips also close _HIPS_FOLLOW of their heading's gap to the shoulders' (each in
         # its parent's frame): the arms are better evidence of a turn than the thighs, which a
@@ -616,6 +611,7 @@ class Tracker(nn.Module):
         shoulders, hips = _TURN_PAIRS
         gap = _wrap(_yaw(state.cam, state.rot, shoulders) - _yaw(state.cam, state.rot, hips))
         chosen = {shoulders: best, hips: best + _HIPS_FOLLOW * gap}
+        f, c = model.focal_px, state.uv.new_tensor(model.principal_px)
         t_uv, t_cam, t_rot = state.uv.clone(), state.cam.clone(), state.rot.clone()
         t_ang, t_vel, t_dz = state.angles.clone(), state.vel.clone(), state.dz_vel.clone()
         for pair in _TURN_PAIRS:
