@@ -86,7 +86,7 @@ _ROOT_LOST = 0.25       # how far the root's recovery share spreads per poorly m
 _HIP_EXTENSION = 0.4    # a thigh's largest backward component (of a unit vector): about 24 deg
 _LIMIT_SOFT = 0.15      # how far past a joint limit its penalty reaches 0.39 of w_limits
 _TURN_PAIRS = ((_IDX["r_shoulder"], _IDX["l_shoulder"]), (_IDX["r_hip"], _IDX["l_hip"]))
-_BELOW = {j: (j + 1, j + 2) for pair in _TURN_PAIRS for j in pair}   # a limb chain's joints
+_BELOW = {chain[0]: chain[1:] for chain in _ARMS + _LEGS}   # the joints below a shoulder / hip
 _TURN_SIGMA = 0.06      # the spread of the body's turn between frames about its last turn (rad)
 _TURN_KEEP = 0.8        # the share of this frame's turn predicted for the next
 _HIPS_FOLLOW = 0.5      # the share of the hips' heading gap to the shoulders' closed per frame
@@ -175,8 +175,8 @@ class TrackState:
         background: ``(H, W, 3)`` float background estimate, or None.
         bg_known: ``(H, W)`` bool, where the background has been seen.
         generator: the random source of the candidate sampling.
-        turn: ``()`` how far the body turned about its vertical axis last frame, radians
-            (:meth:`Tracker._turn`), or None (not tracked).
+        turn: ``()`` the body's predicted turn about its vertical axis this frame, radians
+            (``_TURN_KEEP`` of the last frame's, :meth:`Tracker._turn`), or None (none yet).
     """
     frame: int
     uv: torch.Tensor
@@ -591,7 +591,7 @@ class Tracker(nn.Module):
         for pair in _TURN_PAIRS:
             p = PARENTS[pair[0]]
             joint_cam, r_glob, _ = self._turned(model, state, cam, rot, pair, delta)
-            limbs = [j + 1 for j in pair]             # the elbows (knees) below them
+            limbs = [_BELOW[j][0] for j in pair]      # the elbows (knees) below them
             rotations += [r_glob.transpose(0, 1).reshape(2 * n, 3, 3),
                           state.rot[limbs][:, None].expand(2, n, 3, 3).reshape(2 * n, 3, 3)]
             origins += [cam[p].expand(2 * n, 3), joint_cam.transpose(0, 1).reshape(2 * n, 3)]
