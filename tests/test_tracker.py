@@ -199,7 +199,7 @@ def test_folded_limbs_come_back(sequence, part):
 
     The edge term and the body's turn are off here (``w_edge: 0``, ``turn_candidates: 0``;
     the defaults are 0.2 and 64): the test checks the restart on its own (with the turn on,
-    the legs never folded are 13.2 px off at frame 18 instead of 5.2: a crouch looks like
+    the legs never folded are 15.1 px off at frame 18 instead of 5.2: a crouch looks like
     hips turned, see docs/RESULTS.md, seventh session). With the edge term on, arms folded
     on this short clip come back without the restart (5.6 px at frame 18) and with it stay 23
     px off; on the suite the arm restart is still worth 1.8 px with the edge term on
@@ -398,8 +398,8 @@ def test_turn_follows_a_body_seen_side_on(shared, tmp_path):
     over frames 15-45 and walks across the view in profile. Searched about the body's turn
     (``turn_candidates``), the shoulders narrow as the ground truth's do and the 2D error of
     the side-on frames falls (measured over frames 45-149: the shoulder line's length 25.6 ->
-    3.9 px off, the mean 2D error 18.3 -> 15.3 px; over seeds 0-5 the whole clip's mean fell
-    13.9 -> 11.3 px, docs/RESULTS.md)."""
+    13.9 px off, the mean 2D error 18.3 -> 15.6 px; over seeds 0-5 the whole clip's mean fell
+    13.9 -> 11.0 px, docs/RESULTS.md)."""
     import sys
     from pathlib import Path
 

@@ -89,7 +89,6 @@ _TURN_PAIRS = ((_IDX["r_shoulder"], _IDX["l_shoulder"]), (_IDX["r_hip"], _IDX["l
 _BELOW = {chain[0]: chain[1:] for chain in _ARMS + _LEGS}   # the joints below a shoulder / hip
 _TURN_SIGMA = 0.06      # the spread of the body's turn between frames about its last turn (rad)
 _TURN_KEEP = 0.8        # the share of this frame's turn predicted for the next
-_HIPS_FOLLOW = 0.5      # the share of the hips' heading gap to the shoulders' closed per frame
 _TURN_WIDE = 0.6        # the body's largest turn per frame searched (radians, about 34 deg)
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
@@ -605,12 +604,11 @@ class Tracker(nn.Module):
         prior = ((delta - last) / (2 * sigma)) ** 2
         best = delta[int(torch.argmax(match - self.config.w_motion * _bounded(prior)))]
 
-        # The hips also close _HIPS_FOLLOW of their heading's gap to the shoulders' (each in
-        # its parent's frame): the arms are better evidence of a turn than the thighs, which a
-        # crouch narrows as a turn does.
+        # The hips take the shoulders' heading too (each in its parent's frame): the arms are
+        # better evidence of a turn than the thighs, which a crouch narrows as a turn does.
         shoulders, hips = _TURN_PAIRS
         gap = _wrap(_yaw(state.cam, state.rot, shoulders) - _yaw(state.cam, state.rot, hips))
-        chosen = {shoulders: best, hips: best + _HIPS_FOLLOW * gap}
+        chosen = {shoulders: best, hips: best + gap}
         f, c = model.focal_px, state.uv.new_tensor(model.principal_px)
         t_uv, t_cam, t_rot = state.uv.clone(), state.cam.clone(), state.rot.clone()
         t_ang, t_vel, t_dz = state.angles.clone(), state.vel.clone(), state.dz_vel.clone()
