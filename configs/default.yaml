@@ -10,6 +10,7 @@ template_pixels: 384         # cardboard pixels stored per segment
 eval_pixels: 256             # of them, scored per candidate (a fixed random subset)
 fov_deg: 60.0                # horizontal field of view assumed without focal_px / calibration
 root_scale_search: 0.04      # relative range of the root's scale searched per frame (0: fixed, as the paper)
+depth_candidates: 48         # the root's depths tried again per frame, scored with the torso and head (0: off)
 w_hist: 1.0                  # weight of the colour-histogram Bhattacharyya coefficient
 w_layout: 1.0                # weight of the per-pixel colour agreement with the deformed template
 w_foreground: 0.5            # weight of the share of foreground pixels under the template

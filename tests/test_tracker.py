@@ -197,8 +197,10 @@ def test_folded_limbs_come_back(sequence, part):
     match their colours about as well as limbs in place; with a background model that knows
     the scene behind them, the pair's restart puts them back.
 
-    The edge term and the body's turn are off here (``w_edge: 0``, ``turn_candidates: 0``;
-    the defaults are 0.2 and 64): the test checks the restart on its own (with the turn on,
+    The edge term, the body's turn and the root's second depth search are off here
+    (``w_edge: 0``, ``turn_candidates: 0``, ``depth_candidates: 0``; the defaults are 0.2, 64
+    and 48): the test checks the restart on its own (with the depth search on, the folded
+    arms come back without the restart too, 5.5 px at frame 18; with the turn on,
     the legs never folded are 15.1 px off at frame 18 instead of 5.2: a crouch looks like
     hips turned, see docs/RESULTS.md, seventh session). With the edge term on, arms folded
     on this short clip come back without the restart (5.6 px at frame 18) and with it stay 23
@@ -222,7 +224,8 @@ def test_folded_limbs_come_back(sequence, part):
     errors = {}
     for restart, fold in ((threshold, False), (threshold, True), (0.0, True)):
         settings = {"leg_restart": 0.0, "arm_restart": 0.0, setting: restart}
-        tracker = build_tracker(RECOVERY.replace(w_edge=0.0, turn_candidates=0, **settings))
+        tracker = build_tracker(RECOVERY.replace(w_edge=0.0, turn_candidates=0,
+                                                 depth_candidates=0, **settings))
         model, state = tracker.initialise(frames[0], sequence["ann"], focal)
         for frame in frames[1:10]:
             state = tracker.step(model, state, frame)
@@ -337,6 +340,32 @@ def test_leg_limits_rank_the_ankles_candidates(sequence):
     in_front = cam[:, 2] < knee_cam[2] - 0.05
     assert in_front.any() and (expected[in_front] > 0).all()
     assert (expected[cam[:, 2] > knee_cam[2]] == 0).all()
+
+
+def test_root_depth_follows_a_body_coming_nearer(sequence):
+    """The root's depth (``depth_candidates``, ``Tracker._root_depth``): the first frame
+    zoomed about the pelvis by 2% more each frame, to 1.12, is the body coming 1 / 1.12 of the
+    way nearer; the tracked pelvis's depth follows it to within 3%, and without the depth
+    stage it stays put (measured: 0.892 against the truth's 0.893, and 1.006 without)."""
+    import cv2
+
+    frame0 = sequence["frames"][0]
+    pelvis = sequence["ann"].joints_uv[0]
+    zooms = [1 + 0.02 * k for k in range(1, 7)] + [1.12] * 6
+    clip = [frame0] + [cv2.warpAffine(frame0, np.float32([[m, 0, (1 - m) * pelvis[0]],
+                                                          [0, m, (1 - m) * pelvis[1]]]),
+                                      frame0.shape[1::-1], flags=cv2.INTER_LINEAR,
+                                      borderMode=cv2.BORDER_REPLICATE) for m in zooms]
+    seq = dict(sequence, frames=clip)
+    ratio = {}
+    for n in (0, 48):
+        cfg = RECOVERY.replace(depth_candidates=n, foreground=False, arm_restart=0,
+                               leg_restart=0)
+        out = run(cfg, seq)
+        ratio[n] = float(out["joints3d"][-1, 0, 2] / out["joints3d"][0, 0, 2])
+    truth = 1 / 1.12
+    assert abs(ratio[48] - truth) < 0.03 * truth, ratio
+    assert abs(ratio[0] - truth) > 2 * abs(ratio[48] - truth), ratio
 
 
 def test_turn_closed_form(sequence):

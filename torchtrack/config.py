@@ -34,6 +34,7 @@ class TrackerConfig:
     eval_pixels: int = 256          # of them, scored per candidate (a fixed random subset)
     fov_deg: float = 60.0           # horizontal field of view assumed without focal_px / calibration
     root_scale_search: float = 0.04  # relative range of the root's scale searched per frame (0: fixed, as the paper)
+    depth_candidates: int = 48      # the root's depths tried again per frame, scored with the torso and head (0: off)
     w_hist: float = 1.0             # weight of the colour-histogram Bhattacharyya coefficient
     w_layout: float = 1.0           # weight of the per-pixel colour agreement with the deformed template
     w_foreground: float = 0.5       # weight of the share of foreground pixels under the template
@@ -90,6 +91,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
                  "restart_every"):
         if getattr(cfg, name) < 1:
             raise UserError(f"{source}: {name} must be at least 1")
+    if cfg.depth_candidates < 0:
+        raise UserError(f"{source}: depth_candidates must be 0 (off) or more")
     if cfg.turn_candidates < 0:
         raise UserError(f"{source}: turn_candidates must be 0 (off) or more")
     if cfg.eval_pixels > cfg.template_pixels:

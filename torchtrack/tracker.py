@@ -5,7 +5,9 @@ Per frame, parents before children:
 1. The frame is quantised to colour bins once; a static-camera background model gives each
    pixel a foreground probability (used to weight pixels, never as a score on its own).
 2. The root (pelvis) is found by local search over image translation and scale, scored by its
-   own rectangle together with the torso's rectangle carried rigidly at its last pose.
+   own rectangle together with the torso's rectangle carried rigidly at its last pose; then
+   its depth once more, with the shoulders, hips, neck and head carried along
+   (``depth_candidates``, see ``Tracker._root_depth``).
 3. Every other joint draws candidates around its predicted position, in polar form about its
    already placed parent (direction and foreshortening of the bone); each 2D candidate gets
    both depth roots of eq. 3, IK gives its Euler angles, FK its deformed template, and all of
@@ -83,6 +85,9 @@ _OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only th
 _ROOT_PRIOR = 2.25      # the root's motion prior's width, in search radii: at 1.5 it lost jumps
 #                         at take-off, where the pelvis turns from sinking to rising in a frame
 _ROOT_LOST = 0.25       # how far the root's recovery share spreads per poorly matched frame
+_DEPTH_KEEP = 0.5        # the share of the root's last change of depth predicted for this frame
+_DEPTH_JOINTS = tuple(_IDX[n] for n in ("spine", "neck", "head", "r_shoulder", "l_shoulder",
+                                        "r_hip", "l_hip"))   # rectangles that score the depth
 _HIP_EXTENSION = 0.4    # a thigh's largest backward component (of a unit vector): about 24 deg
 _LIMIT_SOFT = 0.15      # how far past a joint limit its penalty reaches 0.39 of w_limits
 _TURN_PAIRS = ((_IDX["r_shoulder"], _IDX["l_shoulder"]), (_IDX["r_hip"], _IDX["l_hip"]))
@@ -168,7 +173,8 @@ class TrackState:
         rot: ``(J, 3, 3)`` each segment frame's global rotation (index 0: the root's).
         angles: ``(S, 3)`` Euler angles ``(z, y, x)``, radians, relative to the parent.
         vel: ``(J, 2)`` image velocity, pixels per frame.
-        dz_vel: ``(J,)`` change per frame of each joint's depth relative to its parent, metres.
+        dz_vel: ``(J,)`` change per frame of each joint's depth relative to its parent, metres
+            (index 0: the root's own depth).
         scores: ``(J,)`` match scores in ``[0, 1]``.
         weak: ``(J,)`` consecutive frames each joint matched poorly (widens its search).
         background: ``(H, W, 3)`` float background estimate, or None.
@@ -439,12 +445,15 @@ class Tracker(nn.Module):
                             "run again without --resume")
         fk = self.skeleton(ang[None], model.bone_lengths, j3[None, 0])
         vel = torch.zeros_like(j2)
+        dz_vel = torch.zeros_like(state.dz_vel)
         if len(rows["joints2d"]) >= 2:
             prev = torch.as_tensor(rows["joints2d"][-2], **like)
             vel = torch.nan_to_num(j2 - prev)
+            prev3 = torch.as_tensor(rows["joints3d"][-2], **like)
+            dz_vel[0] = torch.nan_to_num(j3[0, 2] - prev3[0, 2])
         frame = int(rows["frames"][-1]) if "frames" in rows else state.frame + len(rows["joints2d"]) - 1
         return replace(state, frame=frame, uv=j2, cam=fk.joints[0],
-                       rot=fk.rotations[0], angles=ang, vel=vel,
+                       rot=fk.rotations[0], angles=ang, vel=vel, dz_vel=dz_vel,
                        scores=torch.as_tensor(np.nan_to_num(rows["scores"][-1]), **like))
 
     # ----------------------------------------------------------------------------------------
@@ -506,6 +515,7 @@ class Tracker(nn.Module):
         parents = torch.tensor((0,) + PARENTS[1:], device=device)
         rel_z = cam[:, 2] - cam[parents, 2]
         dz_vel = rel_z - (state.cam[:, 2] - state.cam[parents, 2])
+        dz_vel[0] = cam[0, 2] - state.cam[0, 2]         # the root's own change of depth
         weak = torch.where(scores < 0.45, state.weak + 1, torch.zeros_like(state.weak))
         new = replace(state, frame=state.frame + 1, uv=uv, cam=cam, rot=rot, angles=angles,
                       vel=vel, dz_vel=dz_vel, scores=scores, weak=weak, turn=about.turn)
@@ -559,6 +569,45 @@ class Tracker(nn.Module):
         uv[0] = cand[best]
         cam[0] = root_cam[best]
         scores[0] = match[best]
+        if cfg.depth_candidates > 0 and cfg.root_scale_search > 0:
+            self._root_depth(model, state, maps, uv, cam)
+
+    def _root_depth(self, model: TrackModel, state: TrackState, maps: FrameMaps, uv,
+                    cam) -> None:
+        """The root's depth (the body's scale on the image) once more, its image position
+        kept: ``depth_candidates`` scales within ``root_scale_search`` of the predicted one
+        (``_DEPTH_KEEP`` of last frame's change of depth carried on), each scored by the
+        pelvis's rectangle with the torso's, the shoulders', the hips' and the head's carried
+        rigidly at their last pose, less the root's depth prior about the prediction. The
+        pelvis's and the spine's rectangles alone hardly change with a few percent of scale:
+        without this a body coming towards the camera kept its first size, or shrank."""
+        cfg = self.config
+        n = cfg.depth_candidates
+        dev, dt = state.uv.device, state.uv.dtype
+        f = model.focal_px
+        c = torch.tensor(model.principal_px, dtype=dt, device=dev)
+        s_prev = state.cam[0, 2] / f
+        s_pred = (state.cam[0, 2] + _DEPTH_KEEP * state.dz_vel[0]) / f
+        scale = s_pred * (1 + cfg.root_scale_search * (2 * torch.rand(
+            n, generator=state.generator, device=dev, dtype=dt) - 1))
+        scale[0] = cam[0, 2] / f                 # the root search's choice
+        if n > 1:
+            scale[1] = s_pred
+        root_cam = torch.cat([(uv[0] - c) * scale[:, None], (scale * f)[:, None]], 1)  # (n, 3)
+        joints = _DEPTH_JOINTS
+        rotation = torch.cat([torch.eye(3, dtype=dt, device=dev).expand(n, 3, 3)]
+                             + [state.rot[j].expand(n, 3, 3) for j in joints])
+        offsets = [torch.zeros(3, dtype=dt, device=dev)] + [
+            state.cam[PARENTS[j]] - state.cam[0] for j in joints]
+        origin = torch.cat([root_cam + o for o in offsets])
+        group = model.groups.get("depth")
+        if group is None:
+            group = model.groups["depth"] = TemplateGroup(
+                (model.templates[ROOT],) + tuple(model.templates[j - 1] for j in joints))
+        match = self._score(model, maps, group, rotation, origin).view(len(offsets), n).mean(0)
+        ds2 = ((scale - s_pred) / (s_prev * cfg.root_scale_search * 0.5)) ** 2
+        best = int(torch.argmax(match - 0.5 * cfg.w_depth * _bounded(ds2)))
+        cam[0] = root_cam[best]
 
     def _turn(self, model: TrackModel, state: TrackState, maps: FrameMaps, uv, cam,
               rot) -> TrackState:
