@@ -426,9 +426,10 @@ def test_turn_follows_a_body_seen_side_on(shared, tmp_path):
     """The synthetic suite's walk (seed 0): the subject turns from facing the camera to side-on
     over frames 15-45 and walks across the view in profile. Searched about the body's turn
     (``turn_candidates``), the shoulders narrow as the ground truth's do and the 2D error of
-    the side-on frames falls (measured over frames 45-149: the shoulder line's length 25.6 ->
-    13.9 px off, the mean 2D error 18.3 -> 15.6 px; over seeds 0-5 the whole clip's mean fell
-    13.9 -> 11.0 px, docs/RESULTS.md)."""
+    the side-on frames falls (measured over frames 45-149 with the defaults of the eighth
+    session: the shoulder line's length 26.5 -> 3.3 px off, the mean 2D error 19.3 -> 13.8 px;
+    before the root's second depth search 25.6 -> 13.9 and 18.3 -> 15.6 px; over seeds 0-5 the
+    turn took the whole clip's mean 13.9 -> 11.0 px, docs/RESULTS.md)."""
     import sys
     from pathlib import Path
 
