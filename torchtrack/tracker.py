@@ -85,7 +85,7 @@ _OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only th
 _ROOT_PRIOR = 2.25      # the root's motion prior's width, in search radii: at 1.5 it lost jumps
 #                         at take-off, where the pelvis turns from sinking to rising in a frame
 _ROOT_LOST = 0.25       # how far the root's recovery share spreads per poorly matched frame
-_DEPTH_KEEP = 0.5        # the share of the root's last change of depth predicted for this frame
+_DEPTH_KEEP = 0.5       # the share of the root's last change of depth predicted for this frame
 _DEPTH_JOINTS = tuple(_IDX[n] for n in ("spine", "neck", "head", "r_shoulder", "l_shoulder",
                                         "r_hip", "l_hip"))   # rectangles that score the depth
 _HIP_EXTENSION = 0.4    # a thigh's largest backward component (of a unit vector): about 24 deg
