@@ -368,6 +368,29 @@ def test_root_depth_follows_a_body_coming_nearer(sequence):
     assert abs(ratio[0] - truth) > 2 * abs(ratio[48] - truth), ratio
 
 
+def test_coarse_templates_are_a_fixed_subset_of_the_scored_pixels(sequence):
+    """``coarse_pixels``: each segment's coarse template holds that many of its scored
+    pixels, with their colours, bins and weights, the reference histogram unchanged; the
+    subsets do not change the other random draws (the eval subsets are as without them)."""
+    ann = sequence["ann"]
+    focal, _ = focal_from_annotation(ann, sequence["size"], RECOVERY)
+    frame0 = sequence["frames"][0]
+    models = {n: build_tracker(RECOVERY.replace(coarse_pixels=n)).initialise(frame0, ann, focal)[0]
+              for n in (0, 64)}
+    assert models[0].coarse is None
+    torch.testing.assert_close(models[64].subsets, models[0].subsets, rtol=0, atol=0)
+    for full, coarse in zip(models[64].templates, models[64].coarse):
+        assert coarse.num_pixels == 64
+        # every coarse pixel is one of the scored ones, with the same fields
+        match = (coarse.local[:, None] == full.local[None]).all(-1)            # (64, P)
+        assert match.any(1).all()
+        row = match.float().argmax(1)
+        for name in ("colors", "bins", "weight", "along"):
+            torch.testing.assert_close(getattr(coarse, name), getattr(full, name)[row])
+        torch.testing.assert_close(coarse.ref_hist, full.ref_hist)
+        assert (coarse.edge_h is None) == (full.edge_h is None)
+
+
 def test_turn_closed_form(sequence):
     """The body's turn (``Tracker._turned``): both shoulders (hips) keep their bone lengths and
     turn about the parent's vertical axis (y in its frame) by exactly the angle asked, which

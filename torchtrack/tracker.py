@@ -114,6 +114,8 @@ class TrackModel:
         init_uv: ``(J, 2)`` annotated joints; init_angles: ``(S, 3)`` their Euler angles.
         templates: ``S + 1`` :class:`Template` restricted to ``subsets`` (what every candidate
             is scored on), built once here rather than ~30 times a frame.
+        coarse: ``S + 1`` :class:`Template` on a fixed random ``coarse_pixels`` of ``subsets``
+            (the coarse passes'), or None (``coarse_pixels`` 0: they score ``templates``).
         splat_local: ``S`` tensors ``(P_splat, 3)``, each segment's template pixels that a
             placed segment writes into the depth map (its ends left out).
         groups: :class:`_Group` of each tuple of joints placed together, made when first used.
@@ -130,6 +132,7 @@ class TrackModel:
     init_angles: torch.Tensor
     templates: tuple[Template, ...]
     splat_local: tuple[torch.Tensor, ...]
+    coarse: tuple[Template, ...] | None = None
     groups: dict = field(default_factory=dict, compare=False, repr=False)
 
 
@@ -142,6 +145,7 @@ class _Group:
     axis: int                   # the rest axis, shared
     sign: torch.Tensor          # (G, 1, 1, 1) rest signs
     templates: TemplateGroup
+    coarse: TemplateGroup       # the coarse passes' (``templates`` without coarse_pixels)
 
 
 def _group(model: TrackModel, joints: tuple[int, ...]) -> _Group:
@@ -157,7 +161,8 @@ def _group(model: TrackModel, joints: tuple[int, ...]) -> _Group:
                      REST_AXIS[segs[0]],
                      torch.tensor([REST_SIGN[s] for s in segs], dtype=model.bone_lengths.dtype,
                                   device=dev).view(-1, 1, 1, 1),
-                     TemplateGroup(tuple(model.templates[s] for s in segs)))
+                     TemplateGroup(tuple(model.templates[s] for s in segs)),
+                     TemplateGroup(tuple((model.coarse or model.templates)[s] for s in segs)))
         model.groups[joints] = grp
     return grp
 
@@ -397,9 +402,15 @@ class Tracker(nn.Module):
             tpl = renderer.template(seg)
             keep = (tpl.weight > 0) & (tpl.along > _SPLAT_ENDS) & (tpl.along < 1 - _SPLAT_ENDS)
             splat_local.append(tpl.local[keep])
+        coarse = None
+        if 0 < cfg.coarse_pixels < cfg.eval_pixels:
+            # Its own generator: the other draws stay as without it.
+            gen_c = torch.Generator().manual_seed(cfg.seed + 1)
+            coarse = tuple(tpl.subset(torch.randperm(cfg.eval_pixels, generator=gen_c)[
+                :cfg.coarse_pixels].sort().values.to(device)) for tpl in templates)
         model = TrackModel(lengths, scale, float(focal_px), principal, renderer, subsets,
                            tuple(radius), (width, height), uv0, angles0, templates,
-                           tuple(splat_local))
+                           tuple(splat_local), coarse)
         background, known = None, None
         if cfg.foreground:
             background = frame_t.float()
@@ -489,11 +500,14 @@ class Tracker(nn.Module):
             n_coarse, n_fine = self._counts(name)
             i = PARENTS[j]
             parent = (uv[i][None, None], cam[i][None, None], rot[i][None, None])
-            placed = self._candidates(model, state, maps, (j,), *parent, n_coarse)
+            placed = self._candidates(model, state, maps, (j,), *parent, n_coarse,
+                                      coarse=True)
             best = placed.pick(torch.argmax(placed.total)[None])
             fine = self._candidates(model, state, maps, (j,), *parent, n_fine,
                                     around=(best.theta[None], best.ratio[None]))
-            placed = _Placed.cat(best, fine)
+            # Scored on fewer pixels, the coarse choice does not compete: the fine pass's
+            # first candidate is that choice, scored on all of them.
+            placed = fine if model.coarse is not None else _Placed.cat(best, fine)
             self._commit(model, maps, j, placed, int(torch.argmax(placed.total)), uv, cam, rot,
                          angles, scores)
         pose = (uv, cam, rot, angles, scores)
@@ -721,7 +735,8 @@ class Tracker(nn.Module):
                     parent_rot: torch.Tensor, n: int,
                     around: tuple[torch.Tensor, torch.Tensor] | None = None,
                     spread: float = 0.3,
-                    leg: tuple[torch.Tensor, torch.Tensor | None] | None = None) -> _Placed:
+                    leg: tuple[torch.Tensor, torch.Tensor | None] | None = None,
+                    coarse: bool = False) -> _Placed:
         """Draw, lift (both depth roots), pose (IK) and score candidates of ``G`` joints at once.
 
         The joints (one, or a left / right pair such as both elbows) share their search
@@ -737,6 +752,7 @@ class Tracker(nn.Module):
             leg: for a knee or an ankle, ``(forward, thigh)`` of each parent hypothesis,
                 ``(G, B, 3)`` unit vectors (``thigh`` None for a knee): the joint limits of
                 :func:`_leg_limit` then apply.
+            coarse: a coarse pass: scored on the ``coarse_pixels`` templates where set.
 
         Returns:
             :class:`_Placed` with ``M = G * B * 2n`` candidates ordered ``(G, B, root, n)``.
@@ -816,7 +832,8 @@ class Tracker(nn.Module):
 
         m = g * b * 2 * n
         origin = p_cam.expand(g, b, 2, n, 3).reshape(m, 3)
-        match = self._score(model, maps, grp.templates, r_glob.reshape(m, 3, 3), origin)
+        match = self._score(model, maps, grp.coarse if coarse else grp.templates,
+                            r_glob.reshape(m, 3, 3), origin)
 
         # Priors (each (G, B, 2, n)).
         uv_flat = cand_uv[:, :, None].expand(g, b, 2, n, 2)
@@ -891,7 +908,7 @@ class Tracker(nn.Module):
                 leg = _leg_context(hip_cam, hyp.cam.view(g, b, 3), depth, side, *body)
             placed = self._candidates(model, state, maps, joints, hyp.uv.view(g, b, 2),
                                       hyp.cam.view(g, b, 3), hyp.rot.view(g, b, 3, 3),
-                                      max(8, n_coarse // b), leg=leg)
+                                      max(8, n_coarse // b), leg=leg, coarse=True)
             per = placed.total.shape[0] // (g * b)
             total = acc.repeat_interleave(per, 1) + placed.total.view(g, b * per)  # (G, B per)
             keep = 1 if depth == len(chains[0]) - 1 else min(cfg.beam, total.shape[1])
@@ -930,12 +947,13 @@ class Tracker(nn.Module):
             totals = fine.total.view(g, -1)
             pick = torch.argmax(totals, 1)
             best_total = totals.gather(1, pick[:, None])[:, 0]
-            if depth == 0:                          # the coarse choice competes too
+            if depth == 0 and model.coarse is None:  # the coarse choice competes too
                 take_coarse = best.total >= best_total
                 best_total = torch.where(take_coarse, best.total, best_total)
             chain_total = chain_total + best_total
             rows = (pick + offsets[:, 0] * totals.shape[1]).tolist()
-            coarse = take_coarse.tolist() if depth == 0 else [False] * g
+            coarse = (take_coarse.tolist() if depth == 0 and model.coarse is None
+                      else [False] * g)
             for gi, j in enumerate(joints):
                 source, row = (best, gi) if coarse[gi] else (fine, rows[gi])
                 self._commit(model, maps.group_depth(gi) if g > 1 else maps, j, source, row,
