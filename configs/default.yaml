@@ -8,7 +8,7 @@ beam: 2                      # hypotheses kept per level of a limb chain (should
 turn_candidates: 64          # turns of the body about its vertical axis tried per frame, shoulders and hips together (0: off)
 template_pixels: 384         # cardboard pixels stored per segment
 eval_pixels: 256             # of them, scored per candidate (a fixed random subset)
-coarse_pixels: 0             # of those, scored in the coarse passes before each joint's fine pass (0: all eval_pixels)
+coarse_pixels: 0             # of those, scored in the coarse passes before each joint's fine pass (0, or eval_pixels or more: all)
 fov_deg: 60.0                # horizontal field of view assumed without focal_px / calibration
 root_scale_search: 0.04      # relative range of the root's scale searched per frame (0: fixed, as the paper)
 depth_candidates: 48         # the root's depths tried again per frame, scored with the torso and head (0: off)

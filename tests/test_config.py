@@ -27,7 +27,6 @@ def test_overrides_and_file(tmp_path):
     ("candidates: many\n", "candidates must be int"),
     ("candidates: 0\n", "at least 1"),
     ("eval_pixels: 999\n", "cannot exceed"),
-    ("coarse_pixels: 300\n", "coarse_pixels must be 0"),
     ("coarse_pixels: -1\n", "coarse_pixels must be 0"),
     ("torso_share: 0.0\n", "torso_share must be above 0"),
     ("leg_restart: 1.5\n", "leg_restart must be between"),

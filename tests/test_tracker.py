@@ -63,10 +63,12 @@ def run(config: TrackerConfig, seq: dict, frames: int | None = None, device="cpu
     return out
 
 
-@pytest.mark.parametrize("w_edge", [0.2, 0.0], ids=["default", "no_edges"])
-def test_recovers_the_2d_pose_of_a_synthetic_sequence(sequence, device, w_edge):
-    """At the defaults (the edge term on) and with the edge term off (``w_edge: 0``)."""
-    out = run(RECOVERY.replace(w_edge=w_edge), sequence, device=device)
+@pytest.mark.parametrize("settings", [{}, {"w_edge": 0.0}, {"coarse_pixels": 64}],
+                         ids=["default", "no_edges", "coarse_64"])
+def test_recovers_the_2d_pose_of_a_synthetic_sequence(sequence, device, settings):
+    """At the defaults (the edge term on), with the edge term off (``w_edge: 0``) and with
+    the coarse passes scored on 64 of the 256 pixels (``coarse_pixels: 64``)."""
+    out = run(RECOVERY.replace(**settings), sequence, device=device)
     gt = sequence["gt"].joints2d                                           # (F, J, 2)
     err = np.linalg.norm(out["joints2d"] - gt, axis=-1)                    # (F, J)
     still = np.linalg.norm(gt[:1] - gt, axis=-1)

@@ -32,7 +32,7 @@ class TrackerConfig:
     turn_candidates: int = 64       # turns of the body about its vertical axis tried per frame, shoulders and hips together (0: off)
     template_pixels: int = 384      # cardboard pixels stored per segment
     eval_pixels: int = 256          # of them, scored per candidate (a fixed random subset)
-    coarse_pixels: int = 0          # of those, scored in the coarse passes before each joint's fine pass (0: all eval_pixels)
+    coarse_pixels: int = 0          # of those, scored in the coarse passes before each joint's fine pass (0, or eval_pixels or more: all)
     fov_deg: float = 60.0           # horizontal field of view assumed without focal_px / calibration
     root_scale_search: float = 0.04  # relative range of the root's scale searched per frame (0: fixed, as the paper)
     depth_candidates: int = 48      # the root's depths tried again per frame, scored with the torso and head (0: off)
@@ -96,9 +96,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
         raise UserError(f"{source}: depth_candidates must be 0 (off) or more")
     if cfg.turn_candidates < 0:
         raise UserError(f"{source}: turn_candidates must be 0 (off) or more")
-    if not 0 <= cfg.coarse_pixels <= cfg.eval_pixels:
-        raise UserError(f"{source}: coarse_pixels must be 0 (all eval_pixels) up to eval_pixels "
-                        f"({cfg.eval_pixels})")
+    if cfg.coarse_pixels < 0:
+        raise UserError(f"{source}: coarse_pixels must be 0 (all eval_pixels) or more")
     if cfg.eval_pixels > cfg.template_pixels:
         raise UserError(f"{source}: eval_pixels ({cfg.eval_pixels}) cannot exceed template_pixels "
                         f"({cfg.template_pixels})")

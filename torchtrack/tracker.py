@@ -11,7 +11,9 @@ Per frame, parents before children:
 3. Every other joint draws candidates around its predicted position, in polar form about its
    already placed parent (direction and foreshortening of the bone); each 2D candidate gets
    both depth roots of eq. 3, IK gives its Euler angles, FK its deformed template, and all of
-   them are scored as one batch; a fine pass follows around the best. The torso (spine, neck,
+   them are scored as one batch; a fine pass follows around the best (the coarse passes score
+   a fixed ``coarse_pixels`` of the template's scored pixels, the fine pass all of them, and
+   only the fine pass's scores decide). The torso (spine, neck,
    head) is placed segment by segment; the limb chains (shoulder -> elbow -> wrist, hip ->
    knee -> ankle) by beam search, the path that scores best together, the right and the left
    chain of a pair in the same batches (each as if the other were not placed yet).
@@ -115,7 +117,8 @@ class TrackModel:
         templates: ``S + 1`` :class:`Template` restricted to ``subsets`` (what every candidate
             is scored on), built once here rather than ~30 times a frame.
         coarse: ``S + 1`` :class:`Template` on a fixed random ``coarse_pixels`` of ``subsets``
-            (the coarse passes'), or None (``coarse_pixels`` 0: they score ``templates``).
+            (the coarse passes'), or None (``coarse_pixels`` 0 or at least ``eval_pixels``:
+            they score ``templates``).
         splat_local: ``S`` tensors ``(P_splat, 3)``, each segment's template pixels that a
             placed segment writes into the depth map (its ends left out).
         groups: :class:`_Group` of each tuple of joints placed together, made when first used.
