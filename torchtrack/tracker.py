@@ -11,12 +11,12 @@ Per frame, parents before children:
 3. Every other joint draws candidates around its predicted position, in polar form about its
    already placed parent (direction and foreshortening of the bone); each 2D candidate gets
    both depth roots of eq. 3, IK gives its Euler angles, FK its deformed template, and all of
-   them are scored as one batch; a fine pass follows around the best (the coarse passes score
-   a fixed ``coarse_pixels`` of the template's scored pixels, the fine pass all of them, and
-   only the fine pass's scores decide). The torso (spine, neck,
-   head) is placed segment by segment; the limb chains (shoulder -> elbow -> wrist, hip ->
-   knee -> ankle) by beam search, the path that scores best together, the right and the left
-   chain of a pair in the same batches (each as if the other were not placed yet).
+   them are scored as one batch; a fine pass follows around the best (with ``coarse_pixels``
+   the coarse passes score a fixed subset of the scored pixels, and only the fine pass's
+   scores decide). The torso (spine, neck, head) is placed segment by segment; the limb
+   chains (shoulder -> elbow -> wrist, hip -> knee -> ankle) by beam search, the path that
+   scores best together, the right and the left chain of a pair in the same batches (each as
+   if the other were not placed yet).
 4. The chosen segment's template is splatted into a depth map of placed segments: later
    segments may not claim those pixels unless they lie clearly in front of them (this is both
    self-occlusion and "a pixel explained once is not explained again"). Left and right limbs
@@ -950,13 +950,14 @@ class Tracker(nn.Module):
             totals = fine.total.view(g, -1)
             pick = torch.argmax(totals, 1)
             best_total = totals.gather(1, pick[:, None])[:, 0]
-            if depth == 0 and model.coarse is None:  # the coarse choice competes too
+            # The coarse choice competes too, where it was scored on the same pixels.
+            compete = depth == 0 and model.coarse is None
+            if compete:
                 take_coarse = best.total >= best_total
                 best_total = torch.where(take_coarse, best.total, best_total)
             chain_total = chain_total + best_total
             rows = (pick + offsets[:, 0] * totals.shape[1]).tolist()
-            coarse = (take_coarse.tolist() if depth == 0 and model.coarse is None
-                      else [False] * g)
+            coarse = take_coarse.tolist() if compete else [False] * g
             for gi, j in enumerate(joints):
                 source, row = (best, gi) if coarse[gi] else (fine, rows[gi])
                 self._commit(model, maps.group_depth(gi) if g > 1 else maps, j, source, row,
