@@ -170,6 +170,15 @@ def _group(model: TrackModel, joints: tuple[int, ...]) -> _Group:
     return grp
 
 
+def _rects(model: TrackModel, key: str, rects) -> TemplateGroup:
+    """The :class:`TemplateGroup` of rectangles ``rects`` (indices into ``model.templates``)
+    that one search scores together, cached in ``model.groups`` under ``key``."""
+    group = model.groups.get(key)
+    if group is None:
+        group = model.groups[key] = TemplateGroup(tuple(model.templates[r] for r in rects))
+    return group
+
+
 @dataclass(frozen=True)
 class TrackState:
     """What the tracker carries from one frame to the next.
@@ -573,10 +582,7 @@ class Tracker(nn.Module):
         # The pelvis's rectangle and the torso's, carried at its last pose: one call.
         rotation = torch.cat([torch.eye(3, dtype=dt, device=dev).expand(n, 3, 3),
                               state.rot[_IDX["spine"]].expand(n, 3, 3)])
-        pair = model.groups.get("root")
-        if pair is None:
-            pair = model.groups["root"] = TemplateGroup(
-                (model.templates[ROOT], model.templates[_IDX["spine"] - 1]))
+        pair = _rects(model, "root", (ROOT, _IDX["spine"] - 1))
         match = self._score(model, maps, pair, rotation, root_cam.repeat(2, 1)).view(2, n).mean(0)
         d2 = ((cand - pred) ** 2).sum(-1) / (sigma * _ROOT_PRIOR) ** 2
         ds2 = ((scale - s_prev) / (s_prev * max(cfg.root_scale_search, 1e-3) * 0.5)) ** 2
@@ -617,10 +623,7 @@ class Tracker(nn.Module):
         offsets = [torch.zeros(3, dtype=dt, device=dev)] + [
             state.cam[PARENTS[j]] - state.cam[0] for j in joints]
         origin = torch.cat([root_cam + o for o in offsets])
-        group = model.groups.get("depth")
-        if group is None:
-            group = model.groups["depth"] = TemplateGroup(
-                (model.templates[ROOT],) + tuple(model.templates[j - 1] for j in joints))
+        group = _rects(model, "depth", (ROOT,) + tuple(j - 1 for j in joints))
         match = self._score(model, maps, group, rotation, origin).view(len(offsets), n).mean(0)
         ds2 = ((scale - s_pred) / (s_prev * cfg.root_scale_search * 0.5)) ** 2
         best = int(torch.argmax(match - 0.5 * cfg.w_depth * _bounded(ds2)))
@@ -661,10 +664,7 @@ class Tracker(nn.Module):
                           state.rot[limbs][:, None].expand(2, n, 3, 3).reshape(2 * n, 3, 3)]
             origins += [cam[p].expand(2 * n, 3), joint_cam.transpose(0, 1).reshape(2 * n, 3)]
             segs += [j - 1 for j in pair] + [j - 1 for j in limbs]
-        key = ("turn",)
-        group = model.groups.get(key)
-        if group is None:
-            group = model.groups[key] = TemplateGroup(tuple(model.templates[s] for s in segs))
+        group = _rects(model, "turn", segs)
         match = self._score(model, maps, group, torch.cat(rotations),
                             torch.cat(origins)).view(len(segs), n).mean(0)
         prior = ((delta - last) / (2 * sigma)) ** 2
