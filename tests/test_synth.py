@@ -86,6 +86,22 @@ def test_bone_lengths_constant(seq, clip):
     np.testing.assert_allclose(list(meta["bone_lengths_m"].values()), want)
 
 
+def test_pelvis_is_rigid_between_the_hips(seq, clip):
+    """The pelvis is the midpoint of the hips in every frame, as in the annotated rest pose,
+    so that the hips never slide down the body as the motion blends in. Before, the pelvis
+    was the rig's root, 5 cm above the CMU clips' hip joints: the hips swung 18 degrees
+    down in the blend, and no rest-pose model could follow."""
+    _, _, opts = seq
+    j = motion_from_bvh(clip, opts).joints_cam
+    mid = 0.5 * (j[:, J["r_hip"]] + j[:, J["l_hip"]])
+    np.testing.assert_allclose(j[:, 0], mid, atol=1e-9)
+    # The rig's own hips are below its root: the test would fail on the old mapping.
+    from torchtrack.bvh import rig_joints
+    rig = rig_joints(clip)
+    below = 0.5 * (rig[:, J["r_hip"], 1] + rig[:, J["l_hip"], 1]) - rig[:, 0, 1]
+    assert np.median(below) < -1e-3 * np.ptp(rig[:, :, 1])   # Y up: the hips are lower
+
+
 def test_rest_pose_upright_arms_down(seq, clip):
     _, _, opts = seq
     j = motion_from_bvh(clip, opts).joints_cam

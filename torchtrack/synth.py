@@ -7,8 +7,9 @@ Convention (owned here):
   from the pelvis with **our** proportions (``skeleton.BONE_FRACTIONS`` times the height), so
   the bone lengths are exactly constant and equal to what the tracker's model assumes. The
   neck is the midpoint of the rig's shoulder (upper-arm) joints; the head top lies along
-  neck -> rig head joint, one head length from the neck. The pelvis path
-  is the mocap root's, scaled by the ratio of our leg length to the mocap's.
+  neck -> rig head joint, one head length from the neck. The pelvis is the midpoint of the
+  rig's hip (upper-leg) joints, and its path, scaled by the ratio of our leg length to the
+  mocap's, is the body's.
 * World: the mocap's Y-up axes are turned into camera axes (x right, y down, z forward) by a
   half turn about x, ``(X, Y, Z) -> (X, -Y, -Z)`` (a rotation, so left stays left). The camera
   looks horizontally along +z from half the body height, straight at the rest pose's pelvis
@@ -217,6 +218,10 @@ def motion_from_bvh(bvh: BVH, opts: SynthOptions = SynthOptions()) -> SynthMotio
     # segments start; rigs put their neck joint higher or lower, so take the midpoint.
     mocap[:, sk.JOINT_INDEX["neck"]] = 0.5 * (mocap[:, sk.JOINT_INDEX["r_shoulder"]]
                                               + mocap[:, sk.JOINT_INDEX["l_shoulder"]])
+    # Likewise our pelvis is the midpoint of the hip joints, which hang straight out sideways
+    # from it on a rigid pelvis. A rig's root sits above them (about 5 cm at our body's size
+    # in the CMU clips), and its hips' directions would swing them down as the motion blends in.
+    mocap[:, 0] = 0.5 * (mocap[:, sk.JOINT_INDEX["r_hip"]] + mocap[:, sk.JOINT_INDEX["l_hip"]])
     start = _first_frame(mocap) if opts.start is None else opts.start
     if not 0 <= start < bvh.frames - 1:
         raise UserError(f"start {start} is outside the clip (it has {bvh.frames} frames)")
