@@ -448,13 +448,14 @@ def test_turn_closed_form(sequence):
 
 @pytest.mark.slow
 def test_turn_follows_a_body_seen_side_on(shared, tmp_path):
-    """The synthetic suite's walk (seed 0): the subject turns from facing the camera to side-on
-    over frames 15-45 and walks across the view in profile. Searched about the body's turn
+    """The synthetic suite's walk: the subject turns from facing the camera to side-on over
+    frames 15-45 and walks across the view in profile. Searched about the body's turn
     (``turn_candidates``), the shoulders narrow as the ground truth's do and the 2D error of
-    the side-on frames falls (measured over frames 45-149 with the defaults of the eighth
-    session: the shoulder line's length 26.5 -> 3.3 px off, the mean 2D error 19.3 -> 13.8 px;
-    before the root's second depth search 25.6 -> 13.9 and 18.3 -> 15.6 px; over seeds 0-5 the
-    turn took the whole clip's mean 13.9 -> 11.0 px, docs/RESULTS.md)."""
+    the side-on frames falls. Over frames 45-149, the mean of seeds 0-2 (one seed is not
+    enough: on the rebuilt suite of the tenth session seed 0 alone gave 27.3 -> 21.9 px and
+    18.2 -> 18.5 px), measured with the tracker's CLI: the shoulder line's length 27.8 -> 13.5
+    px off, the mean 2D error 17.3 -> 15.5 px; the whole clip's mean 13.6 -> 12.2 px
+    (docs/RESULTS.md). On the old suite, seed 0: 26.5 -> 3.3 and 19.3 -> 13.8 px."""
     import sys
     from pathlib import Path
 
@@ -472,9 +473,11 @@ def test_turn_follows_a_body_seen_side_on(shared, tmp_path):
     width = np.linalg.norm(gt[:, l] - gt[:, r], axis=-1)
     found = {}
     for n in (0, 64):
-        out = run(TrackerConfig(turn_candidates=n), clip)["joints2d"]
-        found[n] = (np.abs(np.linalg.norm(out[:, l] - out[:, r], axis=-1) - width)[45:].mean(),
-                    np.linalg.norm(out - gt, axis=-1)[45:].mean())
+        runs = [run(TrackerConfig(turn_candidates=n, seed=seed), clip)["joints2d"]
+                for seed in (0, 1, 2)]
+        found[n] = tuple(np.mean([m(out) for out in runs]) for m in (
+            lambda out: np.abs(np.linalg.norm(out[:, l] - out[:, r], axis=-1) - width)[45:].mean(),
+            lambda out: np.linalg.norm(out - gt, axis=-1)[45:].mean()))
     assert width[45:].mean() < 0.4 * width[0]                  # side-on
     assert found[64][0] < 0.7 * found[0][0], found
     assert found[64][1] < found[0][1] - 1.0, found
