@@ -95,7 +95,8 @@ def test_pelvis_is_rigid_between_the_hips(seq, clip):
     j = motion_from_bvh(clip, opts).joints_cam
     mid = 0.5 * (j[:, J["r_hip"]] + j[:, J["l_hip"]])
     np.testing.assert_allclose(j[:, 0], mid, atol=1e-9)
-    # The rig's own hips are below its root: the test would fail on the old mapping.
+    # The rig's own hips are below its root, so the check above is not true by construction:
+    # on the old mapping (the pelvis at the rig's root) it failed.
     from torchtrack.bvh import rig_joints
     rig = rig_joints(clip)
     below = 0.5 * (rig[:, J["r_hip"], 1] + rig[:, J["l_hip"], 1]) - rig[:, 0, 1]
