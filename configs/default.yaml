@@ -6,6 +6,7 @@ root_candidates: 256         # candidates for the pelvis (translation and scale)
 torso_share: 0.4             # share of candidates for spine, neck, head, shoulders and hips (searched narrowly)
 beam: 2                      # hypotheses kept per level of a limb chain (shoulder->elbow->wrist)
 turn_candidates: 64          # turns of the body about its vertical axis tried per frame, shoulders and hips together (0: off)
+torso_depth: 0.7             # the chest's depth over its breadth: the torso's rectangles narrow as the body turns (0: off, flat)
 template_pixels: 384         # cardboard pixels stored per segment
 eval_pixels: 256             # of them, scored per candidate (a fixed random subset)
 coarse_pixels: 0             # of those, scored in the coarse passes before each joint's fine pass (0, or eval_pixels or more: all)

@@ -34,6 +34,7 @@ def test_overrides_and_file(tmp_path):
     ("w_limits: -0.3\n", "w_limits must be 0 \\(off\\) or more"),
     ("turn_candidates: -1\n", "turn_candidates must be 0 \\(off\\) or more"),
     ("depth_candidates: -1\n", "depth_candidates must be 0 \\(off\\) or more"),
+    ("torso_depth: 1.5\n", "torso_depth must be between 0"),
     ("[1, 2\n", "not valid YAML"),
 ])
 def test_bad_config_is_one_line_user_error(tmp_path, text, message):

@@ -446,38 +446,116 @@ def test_turn_closed_form(sequence):
         torch.testing.assert_close(cam2[0], now_cam[p] + local @ now_rot[p].T, atol=1e-6, rtol=0)
 
 
+def test_torso_narrows_as_an_elliptic_section_turns(sequence):
+    """``torso_depth``: the abdomen's and the chest's rectangles are as wide as an elliptic
+    section of that depth ratio shows, turned by the body's heading. The width is checked
+    against the extent of a sampled ellipse; the frame's copy of the model (``_narrowed``)
+    scales the two rectangles' pixels, edge pairs and splatted pixels across their bones
+    only, so that they project that much narrower, and leaves every other rectangle as it is."""
+    from torchtrack.cardboard import deform_template
+    from torchtrack.tracker import _narrowed, _torso_width
+
+    t = np.linspace(0, 2 * np.pi, 20001)
+    for heading in (0.0, 0.4, 1.0, np.pi / 2, 2.5, -1.2):
+        for ratio in (0.5, 0.7, 1.0):
+            x, z = np.cos(t), ratio * np.sin(t)                 # breadth 2, depth 2 ratio
+            seen = np.cos(heading) * x + np.sin(heading) * z    # x after turning by heading
+            expected = (seen.max() - seen.min()) / 2
+            got = float(_torso_width(torch.tensor(heading), ratio))
+            assert abs(got - expected) < 1e-6, (heading, ratio, got, expected)
+
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], RECOVERY)
+    tracker = build_tracker(RECOVERY)
+    model, state = tracker.initialise(sequence["frames"][0], sequence["ann"], focal)
+    assert _narrowed(model, 1.0) is model
+    thin = _narrowed(model, 0.6)
+    assert thin.narrow == 0.6 and model.narrow == 1.0
+    torso = {JOINTS.index("spine") - 1, JOINTS.index("neck") - 1}
+    for seg, (before, after) in enumerate(zip(model.templates, thin.templates)):
+        if seg not in torso:
+            assert after is before       # (the pelvis's rectangle, last, splats nothing)
+            assert seg == len(model.splat_local) or thin.splat_local[seg] is model.splat_local[seg]
+            continue
+        joint = seg + 1
+        parent = state.cam[JOINTS.index("pelvis") if seg == 0 else JOINTS.index("spine")]
+        spans = []
+        for local in (before.local, after.local, model.splat_local[seg],
+                      thin.splat_local[seg], before.edge_h[:3].T, after.edge_h[:3].T):
+            uv, _ = deform_template(local, state.rot[joint][None], parent[None], model.focal_px,
+                                    model.principal_px)
+            spans.append((uv[0, :, 0].max() - uv[0, :, 0].min(),     # across (upright bone)
+                          uv[0, :, 1].max() - uv[0, :, 1].min()))    # along
+        for wide, narrow in zip(spans[0::2], spans[1::2]):
+            assert abs(float(narrow[0] / wide[0]) - 0.6) < 0.02, (seg, narrow, wide)
+            assert abs(float(narrow[1] / wide[1]) - 1.0) < 0.02, (seg, narrow, wide)
+        for name in ("colors", "bins", "weight", "along", "ref_hist"):
+            torch.testing.assert_close(getattr(after, name), getattr(before, name))
+
+
+_WALK: dict = {}
+
+
+def _walk(shared, tmp_path_factory, **settings) -> tuple[dict, list[dict]]:
+    """The synthetic suite's walk (built once) and the tracker's runs on it at seeds 0-2
+    with ``settings`` (each made once; none without settings): the subject turns from facing
+    the camera to side-on over frames 15-45 and walks across the view in profile, 6 m away,
+    to frame 149."""
+    import sys
+    from pathlib import Path
+
+    if "clip" not in _WALK:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+        import make_suite
+
+        root = tmp_path_factory.mktemp("walk")
+        assert make_suite.main([str(root), "--only", "walk", "--quiet",
+                                "--data", str(shared / "data")]) == 0
+        seq = root / "walk"
+        reader = VideoReader(seq / "video.mp4")
+        _WALK["clip"] = {"frames": [img for _, img in reader.frames()], "size": reader.size,
+                         "ann": load_init(seq / "INIT.json", reader.size),
+                         "gt": read_results(seq / "gt")}
+    key = tuple(sorted(settings.items()))
+    if settings and key not in _WALK:
+        _WALK[key] = [run(TrackerConfig(seed=seed, **settings), _WALK["clip"])
+                      for seed in (0, 1, 2)]
+    return _WALK["clip"], _WALK.get(key, [])
+
+
 @pytest.mark.slow
-def test_turn_follows_a_body_seen_side_on(shared, tmp_path):
-    """The synthetic suite's walk: the subject turns from facing the camera to side-on over
-    frames 15-45 and walks across the view in profile. Searched about the body's turn
+def test_turn_follows_a_body_seen_side_on(shared, tmp_path_factory):
+    """The suite's walk, side-on from frame 45. Searched about the body's turn
     (``turn_candidates``), the shoulders narrow as the ground truth's do and the 2D error of
     the side-on frames falls. Over frames 45-149, the mean of seeds 0-2 (one seed is not
     enough: on the rebuilt suite of the tenth session seed 0 alone gave 27.3 -> 21.9 px and
     18.2 -> 18.5 px), measured with the tracker's CLI: the shoulder line's length 27.8 -> 13.5
     px off, the mean 2D error 17.3 -> 15.5 px; the whole clip's mean 13.6 -> 12.2 px
     (docs/RESULTS.md). On the old suite, seed 0: 26.5 -> 3.3 and 19.3 -> 13.8 px."""
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-    import make_suite
-
-    assert make_suite.main([str(tmp_path), "--only", "walk", "--quiet",
-                            "--data", str(shared / "data")]) == 0
-    seq = tmp_path / "walk"
-    reader = VideoReader(seq / "video.mp4")
-    clip = {"frames": [img for _, img in reader.frames()], "size": reader.size,
-            "ann": load_init(seq / "INIT.json", reader.size)}
-    gt = read_results(seq / "gt").joints2d
+    clip, _ = _walk(shared, tmp_path_factory)
+    gt = clip["gt"].joints2d
     r, l = JOINTS.index("r_shoulder"), JOINTS.index("l_shoulder")
     width = np.linalg.norm(gt[:, l] - gt[:, r], axis=-1)
     found = {}
     for n in (0, 64):
-        runs = [run(TrackerConfig(turn_candidates=n, seed=seed), clip)["joints2d"]
-                for seed in (0, 1, 2)]
-        found[n] = tuple(np.mean([m(out) for out in runs]) for m in (
+        _, runs = _walk(shared, tmp_path_factory, turn_candidates=n)
+        found[n] = tuple(np.mean([m(out["joints2d"]) for out in runs]) for m in (
             lambda out: np.abs(np.linalg.norm(out[:, l] - out[:, r], axis=-1) - width)[45:].mean(),
             lambda out: np.linalg.norm(out - gt, axis=-1)[45:].mean()))
     assert width[45:].mean() < 0.4 * width[0]                  # side-on
     assert found[64][0] < 0.7 * found[0][0], found
     assert found[64][1] < found[0][1] - 1.0, found
+
+
+@pytest.mark.slow
+def test_torso_width_holds_the_distance_of_a_body_seen_side_on(shared, tmp_path_factory):
+    """The suite's walk keeps its distance (6 m) throughout. Seen side-on, flat torso
+    rectangles (``torso_depth: 0``) are wider than the body shows, and the body's scale
+    creeps away from the camera to fit them; narrowed as the body turns (the default 0.7),
+    the distance holds better. Measured over frames 45-149, seeds 0-2: see the asserts."""
+    clip, narrowed = _walk(shared, tmp_path_factory, turn_candidates=64)
+    _, flat = _walk(shared, tmp_path_factory, turn_candidates=64, torso_depth=0.0)
+    truth = clip["gt"].joints3d[45:, 0, 2]
+    off = {name: np.mean([np.abs(out["joints3d"][45:, 0, 2] / truth - 1).mean() for out in runs])
+           for name, runs in (("flat", flat), ("narrowed", narrowed))}
+    print(off)
+    assert off["narrowed"] < off["flat"], off

@@ -30,6 +30,7 @@ class TrackerConfig:
     torso_share: float = 0.4        # share of candidates for spine, neck, head, shoulders and hips (searched narrowly)
     beam: int = 2                   # hypotheses kept per level of a limb chain (shoulder->elbow->wrist)
     turn_candidates: int = 64       # turns of the body about its vertical axis tried per frame, shoulders and hips together (0: off)
+    torso_depth: float = 0.7        # the chest's depth over its breadth: the torso's rectangles narrow as the body turns (0: off, flat)
     template_pixels: int = 384      # cardboard pixels stored per segment
     eval_pixels: int = 256          # of them, scored per candidate (a fixed random subset)
     coarse_pixels: int = 0          # of those, scored in the coarse passes before each joint's fine pass (0, or eval_pixels or more: all)
@@ -96,6 +97,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
         raise UserError(f"{source}: depth_candidates must be 0 (off) or more")
     if cfg.turn_candidates < 0:
         raise UserError(f"{source}: turn_candidates must be 0 (off) or more")
+    if not 0 <= cfg.torso_depth <= 1:
+        raise UserError(f"{source}: torso_depth must be between 0 (off) and 1 (a round torso)")
     if cfg.coarse_pixels < 0:
         raise UserError(f"{source}: coarse_pixels must be 0 (all eval_pixels) or more")
     if cfg.eval_pixels > cfg.template_pixels:

@@ -97,6 +97,7 @@ _BELOW = {chain[0]: chain[1:] for chain in _ARMS + _LEGS}   # the joints below a
 _TURN_SIGMA = 0.06      # the spread of the body's turn between frames about its last turn (rad)
 _TURN_KEEP = 0.8        # the share of this frame's turn predicted for the next
 _TURN_WIDE = 0.6        # the body's largest turn per frame searched (radians, about 34 deg)
+_TORSO_CARDS = (_IDX["spine"], _IDX["neck"])   # the abdomen's and the chest's rectangles
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
 
@@ -122,6 +123,9 @@ class TrackModel:
         splat_local: ``S`` tensors ``(P_splat, 3)``, each segment's template pixels that a
             placed segment writes into the depth map (its ends left out).
         groups: :class:`_Group` of each tuple of joints placed together, made when first used.
+        narrow: how wide the abdomen's and the chest's rectangles in ``templates`` are, over
+            their annotated width (below 1 in a frame's copy where the body has turned, see
+            ``torso_depth``).
     """
     bone_lengths: torch.Tensor
     root_scale: float
@@ -137,6 +141,7 @@ class TrackModel:
     splat_local: tuple[torch.Tensor, ...]
     coarse: tuple[Template, ...] | None = None
     groups: dict = field(default_factory=dict, compare=False, repr=False)
+    narrow: float = 1.0         # the torso's rectangles' width this frame (``torso_depth``)
 
 
 @dataclass(frozen=True)
@@ -505,6 +510,10 @@ class Tracker(nn.Module):
         rot = state.rot.clone()
         angles = state.angles.clone()
         scores = state.scores.clone()
+        if self.config.torso_depth > 0:
+            # The torso's rectangles as wide as the body shows, turned as it was last frame.
+            model = _narrowed(model, float(_torso_width(
+                _yaw(state.cam, state.rot, _TURN_PAIRS[0]), self.config.torso_depth)))
 
         self._track_root(model, state, maps, uv, cam, rot, scores)
         for name in TORSO_ORDER:
@@ -664,6 +673,16 @@ class Tracker(nn.Module):
                           state.rot[limbs][:, None].expand(2, n, 3, 3).reshape(2 * n, 3, 3)]
             origins += [cam[p].expand(2 * n, 3), joint_cam.transpose(0, 1).reshape(2 * n, 3)]
             segs += [j - 1 for j in pair] + [j - 1 for j in limbs]
+        if self.config.torso_depth > 0:
+            # The abdomen and the chest, as wide as each turn shows them (``model`` holds them
+            # as wide as last frame's turn showed them).
+            heading = _yaw(state.cam, state.rot, _TURN_PAIRS[0]) + delta
+            narrow = _torso_width(heading, self.config.torso_depth) / model.narrow
+            for j in _TORSO_CARDS:
+                # R diag(s): the rectangle's local axes scaled, then rotated.
+                rotations.append(rot[j] * _across(j - 1, narrow).to(rot)[:, None, :])
+                origins.append(cam[PARENTS[j]].expand(n, 3))
+                segs.append(j - 1)
         group = _rects(model, "turn", segs)
         match = self._score(model, maps, group, torch.cat(rotations),
                             torch.cat(origins)).view(len(segs), n).mean(0)
@@ -1156,6 +1175,44 @@ class Tracker(nn.Module):
                 state.cam.detach().cpu().double().numpy(),
                 torch.rad2deg(state.angles).detach().cpu().double().numpy(),
                 state.scores.clamp(0, 1).detach().cpu().double().numpy())
+
+
+def _torso_width(heading: torch.Tensor, depth_ratio: float) -> torch.Tensor:
+    """The width an elliptic section (depth ``depth_ratio`` of its breadth) shows turned by
+    ``heading`` radians from facing the camera, over its breadth (beyond the paper, whose
+    flat cards keep their width as the body turns)."""
+    return torch.sqrt(torch.cos(heading) ** 2 + (depth_ratio * torch.sin(heading)) ** 2)
+
+
+def _across(seg: int, narrow: torch.Tensor | float) -> torch.Tensor:
+    """``(..., 3)`` per-axis scale of segment ``seg``'s rest frame that makes its rectangle
+    ``narrow`` times as wide (across its bone) and keeps its length."""
+    narrow = torch.as_tensor(narrow)
+    s = torch.ones(narrow.shape + (3,), dtype=narrow.dtype, device=narrow.device)
+    s[..., 1 - REST_AXIS[seg]] = narrow
+    return s
+
+
+def _narrowed(model: TrackModel, narrow: float) -> TrackModel:
+    """``model`` for one frame, with the abdomen's and the chest's rectangles (their scored
+    pixels, edge pairs and splatted pixels) ``narrow`` times as wide."""
+    if abs(narrow - 1) < 0.005:
+        return model
+    segs = [j - 1 for j in _TORSO_CARDS]
+
+    def scaled(tpl: Template, seg: int) -> Template:
+        s = _across(seg, narrow).to(tpl.local)
+        edges = None if tpl.edge_h is None else tpl.edge_h[:3].T * s
+        return Template.make(tpl.local * s, tpl.colors, tpl.bins, tpl.weight, tpl.along,
+                             tpl.ref_hist, edges)
+
+    def swap(tpls):
+        return None if tpls is None else tuple(
+            scaled(t, i) if i in segs else t for i, t in enumerate(tpls))
+    splat = tuple(x * _across(i, narrow).to(x) if i in segs else x
+                  for i, x in enumerate(model.splat_local))
+    return replace(model, templates=swap(model.templates), coarse=swap(model.coarse),
+                   splat_local=splat, groups={}, narrow=narrow)
 
 
 def _yaw(cam: torch.Tensor, rot: torch.Tensor, pair: tuple[int, int]) -> torch.Tensor:
