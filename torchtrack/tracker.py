@@ -141,7 +141,7 @@ class TrackModel:
     splat_local: tuple[torch.Tensor, ...]
     coarse: tuple[Template, ...] | None = None
     groups: dict = field(default_factory=dict, compare=False, repr=False)
-    narrow: float = 1.0         # the torso's rectangles' width this frame (``torso_depth``)
+    narrow: float = 1.0
 
 
 @dataclass(frozen=True)
