@@ -22,6 +22,7 @@ w_motion: 0.3                # motion prior: distance from the prediction, in se
 w_length: 0.6                # prior on changes of a limb's 2D foreshortening between frames
 w_depth: 0.2                 # continuity of each bone's depth between frames
 w_limits: 0.3                # joint limits of the legs: a knee bends one way, a thigh swings back only so far (0: off)
+w_facing: 1.0                # facing prior of the body's turn: a body that keeps walking faces the way it goes (0: off)
 torso_stiffness: 4.0         # how strongly neck / shoulders / hips keep their torso pose
 leg_restart: 0.35            # unexplained share of the foreground below the pelvis that makes the legs be tried again from the annotated pose (0: never)
 arm_restart: 0.2             # the same for the arms, in the box they can reach beside the torso, searched wider about the rest pose (0: never)

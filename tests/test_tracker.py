@@ -492,6 +492,55 @@ def test_torso_narrows_as_an_elliptic_section_turns(sequence):
             torch.testing.assert_close(getattr(after, name), getattr(before, name))
 
 
+def test_facing_prior_closed_form(sequence):
+    """``w_facing`` (``_facing``): a body turned by heading ``h`` (``_yaw`` of its shoulder
+    line) faces the cross product of that line and the spine, as ``_body_forward`` takes it;
+    a pelvis that keeps moving that way costs nothing, the opposite way 1, at right angles 1/2;
+    the mirror turn (``-h``) of a walker seen side-on costs 1; below the slow speed, or before
+    any motion, nothing costs. The sustained motion (``_walked``) is a moving average of the
+    pelvis's moves with their depth halved."""
+    from dataclasses import replace as dc_replace
+
+    from torchtrack.tracker import (_FACING_FAST, _FACING_SLOW, _TURN_PAIRS, _WALK_KEEP,
+                                    _facing, _walked)
+    from torchtrack.tracker import _yaw as yaw
+
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], RECOVERY)
+    tracker = build_tracker(RECOVERY.replace(turn_candidates=16))
+    model, state = tracker.initialise(sequence["frames"][0], sequence["ann"], focal)
+    assert state.walk is None and float(_facing(model, state, torch.tensor([2.0]))[0]) == 0.0
+    spine_m = float(model.bone_lengths[JOINTS.index("spine") - 1])
+    pair = _TURN_PAIRS[0]
+    up = state.cam[JOINTS.index("neck")] - state.cam[JOINTS.index("spine")]
+    speed_m = 2 * _FACING_FAST * spine_m
+    for h in (0.0, 0.7, math.pi / 2, -math.pi / 2, 2.6):
+        cam, _, _ = tracker._turned(model, state, state.cam, state.rot, pair, torch.tensor([h]))
+        turned = state.cam.clone()
+        turned[list(pair)] = cam[0]
+        heading = yaw(turned, state.rot, pair).view(1)
+        forward = torch.linalg.cross(turned[pair[1]] - turned[pair[0]], up)
+        forward = forward / forward.norm()               # -z at h = 0, towards the camera
+        for sign, want in ((1.0, 0.0), (-1.0, 1.0)):
+            moving = dc_replace(state, walk=sign * speed_m * forward[[0, 2]])
+            got = float(_facing(model, moving, heading)[0])
+            assert abs(got - want) < 1e-4, (h, sign, got)
+            side = float(_facing(model, moving, heading + math.pi / 2)[0])
+            assert abs(side - 0.5) < 1e-4, (h, side)
+    # Walking to the image's left: facing left (h = +90 deg) is free, its mirror costs all.
+    left = torch.tensor([-speed_m, 0.0])
+    costs = _facing(model, dc_replace(state, walk=left), torch.tensor([math.pi / 2, -math.pi / 2]))
+    torch.testing.assert_close(costs, torch.tensor([0.0, 1.0]), atol=1e-5, rtol=0)
+    slow = left * 0.9 * _FACING_SLOW / (2 * _FACING_FAST)
+    assert float(_facing(model, dc_replace(state, walk=slow), torch.tensor([-1.5]))[0]) == 0.0
+    # The moving average: the first move counts 1 - _WALK_KEEP; equal moves converge to it.
+    p0, step = torch.zeros(3), torch.tensor([0.03, -0.01, 0.04])
+    walk = _walked(None, p0, p0 + step)
+    torch.testing.assert_close(walk, (1 - _WALK_KEEP) * torch.tensor([0.03, 0.02]))
+    for k in range(1, 500):
+        walk = _walked(walk, p0 + k * step, p0 + (k + 1) * step)
+    torch.testing.assert_close(walk, torch.tensor([0.03, 0.02]), atol=1e-6, rtol=0)
+
+
 _WALK: dict = {}
 
 
@@ -560,3 +609,31 @@ def test_torso_width_holds_the_distance_of_a_body_seen_side_on(shared, tmp_path_
     off = {name: np.mean([np.abs(out["joints3d"][45:, 0, 2] / truth - 1).mean() for out in runs])
            for name, runs in (("flat", flat), ("narrowed", narrowed))}
     assert off["narrowed"] < 0.8 * off["flat"], off
+
+
+@pytest.mark.slow
+def test_facing_prior_turns_a_walker_the_way_they_walk(shared, tmp_path_factory):
+    """The suite's walk: the subject turns to their right and walks off to the image's left,
+    side-on (heading about +90 degrees from frame 35). A turn and its mirror image look alike;
+    without the facing prior (``w_facing: 0``) the tracked body turned the other way on every
+    seed (its shoulder line's heading had the wrong sign on every frame 60-149, seeds 0-2,
+    with the CLI), and so its near and far limbs were swapped in depth. With it (the default)
+    the body faces the way it walks, and the side-on frames' 2D error falls."""
+    clip, facing = _walk(shared, tmp_path_factory, turn_candidates=64)
+    _, mirror = _walk(shared, tmp_path_factory, turn_candidates=64, w_facing=0.0)
+    r, l = JOINTS.index("r_shoulder"), JOINTS.index("l_shoulder")
+
+    def heading(j3):
+        v = j3[:, l] - j3[:, r]
+        return np.arctan2(-v[:, 2], v[:, 0])
+
+    gt = clip["gt"]
+    truth = heading(gt.joints3d)[60:150]
+    assert truth.min() > math.radians(60)                      # side-on, facing left
+    agree, error = {}, {}
+    for name, runs in (("facing", facing), ("mirror", mirror)):
+        agree[name] = np.mean([np.mean(heading(out["joints3d"])[60:150] > 0) for out in runs])
+        error[name] = np.mean([np.linalg.norm(out["joints2d"] - gt.joints2d, axis=-1)[45:150]
+                               .mean() for out in runs])
+    assert agree["facing"] > 0.8 and agree["mirror"] < 0.3, agree
+    assert error["facing"] < error["mirror"] - 1.0, error

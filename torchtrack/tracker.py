@@ -97,6 +97,9 @@ _BELOW = {chain[0]: chain[1:] for chain in _ARMS + _LEGS}   # the joints below a
 _TURN_SIGMA = 0.06      # the spread of the body's turn between frames about its last turn (rad)
 _TURN_KEEP = 0.8        # the share of this frame's turn predicted for the next
 _TURN_WIDE = 0.6        # the body's largest turn per frame searched (radians, about 34 deg)
+_FACING_SLOW = 0.05     # the pelvis's sustained speed (spine lengths per frame) below which
+_FACING_FAST = 0.09     # the facing prior is off, and from which it is whole (walking: 0.12)
+_WALK_KEEP = 0.95       # the share of the pelvis's sustained motion kept from frame to frame
 _TORSO_CARDS = (_IDX["spine"], _IDX["neck"])   # the abdomen's and the chest's rectangles
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
@@ -204,6 +207,9 @@ class TrackState:
         generator: the random source of the candidate sampling.
         turn: ``()`` the body's predicted turn about its vertical axis this frame, radians
             (``_TURN_KEEP`` of the last frame's, :meth:`Tracker._turn`), or None (none yet).
+        walk: ``(2,)`` the pelvis's sustained motion in the camera's xz plane, metres per
+            frame: a moving average (``_WALK_KEEP``) of its moves, depth counted half (the
+            scale search makes it noisy); what the facing prior (``w_facing``) reads.
     """
     frame: int
     uv: torch.Tensor
@@ -218,6 +224,7 @@ class TrackState:
     bg_known: torch.Tensor | None
     generator: torch.Generator
     turn: torch.Tensor | None = None
+    walk: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -480,9 +487,14 @@ class Tracker(nn.Module):
             prev3 = torch.as_tensor(rows["joints3d"][-2], **like)
             dz_vel[0] = torch.nan_to_num(j3[0, 2] - prev3[0, 2])
         frame = int(rows["frames"][-1]) if "frames" in rows else state.frame + len(rows["joints2d"]) - 1
+        walk = None
+        for before, after in zip(rows["joints3d"][:-1], rows["joints3d"][1:]):
+            walk = _walked(walk, torch.as_tensor(np.nan_to_num(before[0]), **like),
+                           torch.as_tensor(np.nan_to_num(after[0]), **like))
         return replace(state, frame=frame, uv=j2, cam=fk.joints[0],
                        rot=fk.rotations[0], angles=ang, vel=vel, dz_vel=dz_vel,
-                       scores=torch.as_tensor(np.nan_to_num(rows["scores"][-1]), **like))
+                       scores=torch.as_tensor(np.nan_to_num(rows["scores"][-1]), **like),
+                       walk=walk)
 
     # ----------------------------------------------------------------------------------------
     # Tracking one frame
@@ -553,7 +565,8 @@ class Tracker(nn.Module):
         dz_vel[0] = cam[0, 2] - state.cam[0, 2]         # the root's own change of depth
         weak = torch.where(scores < 0.45, state.weak + 1, torch.zeros_like(state.weak))
         new = replace(state, frame=state.frame + 1, uv=uv, cam=cam, rot=rot, angles=angles,
-                      vel=vel, dz_vel=dz_vel, scores=scores, weak=weak, turn=about.turn)
+                      vel=vel, dz_vel=dz_vel, scores=scores, weak=weak, turn=about.turn,
+                      walk=_walked(state.walk, state.cam[0], cam[0]))
         if state.background is not None:
             new = self._update_background(new, maps, img_f)
         return new
@@ -673,10 +686,10 @@ class Tracker(nn.Module):
                           state.rot[limbs][:, None].expand(2, n, 3, 3).reshape(2 * n, 3, 3)]
             origins += [cam[p].expand(2 * n, 3), joint_cam.transpose(0, 1).reshape(2 * n, 3)]
             segs += [j - 1 for j in pair] + [j - 1 for j in limbs]
+        heading = _yaw(state.cam, state.rot, _TURN_PAIRS[0]) + delta
         if self.config.torso_depth > 0:
             # The abdomen and the chest, as wide as each turn shows them (``model`` holds them
             # as wide as last frame's turn showed them).
-            heading = _yaw(state.cam, state.rot, _TURN_PAIRS[0]) + delta
             narrow = _torso_width(heading, self.config.torso_depth) / model.narrow
             for j in _TORSO_CARDS:
                 # R diag(s): the rectangle's local axes scaled, then rotated.
@@ -687,7 +700,10 @@ class Tracker(nn.Module):
         match = self._score(model, maps, group, torch.cat(rotations),
                             torch.cat(origins)).view(len(segs), n).mean(0)
         prior = ((delta - last) / (2 * sigma)) ** 2
-        best = delta[int(torch.argmax(match - self.config.w_motion * _bounded(prior)))]
+        objective = match - self.config.w_motion * _bounded(prior)
+        if self.config.w_facing > 0:
+            objective = objective - self.config.w_facing * _facing(model, state, heading)
+        best = delta[int(torch.argmax(objective))]
 
         # The hips take the shoulders' heading too (each in its parent's frame): the arms are
         # better evidence of a turn than the thighs, which a crouch narrows as a turn does.
@@ -1221,6 +1237,33 @@ def _yaw(cam: torch.Tensor, rot: torch.Tensor, pair: tuple[int, int]) -> torch.T
     ``d`` to it."""
     v = (cam[pair[1]] - cam[pair[0]]) @ rot[PARENTS[pair[0]]]
     return torch.atan2(-v[2], v[0])
+
+
+def _facing(model: TrackModel, state: TrackState, heading: torch.Tensor) -> torch.Tensor:
+    """The facing prior's penalty in ``[0, 1]`` of each ``heading`` (``(n,)``, see
+    :func:`_yaw`): people walk forwards. A body facing ``h`` faces ``(-sin h, -cos h)`` in the
+    camera's xz plane; the pelvis's sustained motion there (``TrackState.walk``) gives the way
+    it walks. The penalty is ``(1 - cos)`` of the angle between the two, halved, and scaled by
+    how fast the pelvis keeps moving: nothing below ``_FACING_SLOW`` spine lengths a frame
+    (swaying, a kick's weight shifting, turning on the spot), all of it from ``_FACING_FAST``
+    (walking: about 0.12). A turn and its mirror image (the same heading's other sign) look
+    alike; a body walking away to one side tells them apart."""
+    if state.walk is None:
+        return torch.zeros_like(heading)
+    move_x, move_z = state.walk
+    speed = torch.sqrt(move_x ** 2 + move_z ** 2) / model.bone_lengths[_IDX["spine"] - 1]
+    weight = ((speed - _FACING_SLOW) / (_FACING_FAST - _FACING_SLOW)).clamp(0, 1)
+    walks = torch.atan2(-move_x, -move_z)
+    return weight * 0.5 * (1 - torch.cos(heading - walks))
+
+
+def _walked(walk: torch.Tensor | None, before: torch.Tensor, after: torch.Tensor
+            ) -> torch.Tensor:
+    """:attr:`TrackState.walk` after the pelvis moved from ``before`` to ``after`` (camera
+    metres, ``(3,)``): ``_WALK_KEEP`` of the old average, the rest of this move (its depth
+    halved)."""
+    move = torch.stack([after[0] - before[0], 0.5 * (after[2] - before[2])])
+    return (1 - _WALK_KEEP) * move if walk is None else _WALK_KEEP * walk + (1 - _WALK_KEEP) * move
 
 
 def _wrap(angle: torch.Tensor) -> torch.Tensor:
