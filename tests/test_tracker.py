@@ -16,7 +16,7 @@ import torch
 from torchtrack.annotation import load_init, parse_init
 from torchtrack.config import TrackerConfig
 from torchtrack.results import read_results
-from torchtrack.skeleton import JOINTS, SEGMENTS
+from torchtrack.skeleton import JOINTS, PARENTS, SEGMENTS
 from torchtrack.synth import DEMO_BVH, SynthOptions, render_sequence
 from torchtrack.tracker import TrackState, build_tracker, focal_from_annotation
 from torchtrack.video import VideoReader
@@ -272,6 +272,82 @@ def _limit_reference(bone, forward, thigh=None):
         back = (forward @ thigh) * thigh - forward
         over = np.maximum(0.0, -(unit @ (back / np.linalg.norm(back))))
     return 1 - np.exp(-0.5 * (over / 0.15) ** 2)
+
+
+def _unleaned_reference(joints, lengths, bias):
+    """tracker._unleaned restated in numpy, one bone at a time, parents first."""
+    out = joints.copy()
+    for j in range(1, len(JOINTS)):
+        p, length = PARENTS[j], lengths[j - 1]
+        bone = joints[j] - joints[p]
+        r = math.sqrt(max(0.0, 1 - (bone[2] / length) ** 2))
+        dz = math.copysign(length * math.sqrt(max(0.0, 1 - min(1.0, r + bias) ** 2)), bone[2])
+        xy = bone[:2] / np.linalg.norm(bone[:2]) * math.sqrt(length ** 2 - dz ** 2)
+        out[j] = out[p] + np.array([xy[0], xy[1], dz])
+    return out
+
+
+def test_unleaned_output_closed_form():
+    """Each bone leaning ``dz / L`` out of the image plane shows ``r = sqrt(1 - (dz / L)^2)``
+    of its length; written ``bias`` nearer 1 it leans ``sqrt(1 - min(1, r + bias)^2)`` the
+    same way, keeps its image direction and its length, and bias 0 changes nothing."""
+    from torchtrack.tracker import _unleaned
+
+    rng = np.random.default_rng(3)
+    lengths = rng.uniform(0.1, 0.5, len(JOINTS) - 1)
+    leans = np.concatenate([[0.0, 0.1, 0.2, 0.24, -0.24, 0.3, -0.5, 0.9, -0.99],
+                            rng.uniform(-1, 1, 6)])                       # dz / L per bone
+    joints = np.zeros((len(JOINTS), 3))
+    joints[0] = [0.1, -0.2, 3.0]
+    for j in range(1, len(JOINTS)):
+        a = rng.uniform(0, 2 * math.pi)
+        flat = math.sqrt(1 - leans[j - 1] ** 2)
+        joints[j] = joints[PARENTS[j]] + lengths[j - 1] * np.array(
+            [flat * math.cos(a), flat * math.sin(a), leans[j - 1]])
+    t = torch.tensor(joints), torch.tensor(lengths)
+    torch.testing.assert_close(_unleaned(*t, 0.0), t[0])
+    out = _unleaned(*t, 0.03).numpy()
+    np.testing.assert_allclose(out, _unleaned_reference(joints, lengths, 0.03), atol=1e-12)
+    bones = out[1:] - out[list(PARENTS[1:])]
+    before = joints[1:] - joints[list(PARENTS[1:])]
+    np.testing.assert_allclose(np.linalg.norm(bones, axis=-1), lengths, rtol=1e-12)
+    cos = (bones[:, :2] * before[:, :2]).sum(-1) / (np.linalg.norm(bones[:, :2], axis=-1)
+                                                     * np.linalg.norm(before[:, :2], axis=-1))
+    np.testing.assert_allclose(cos, 1.0, atol=1e-12)                     # image direction kept
+    lean = bones[:, 2] / lengths
+    assert (np.abs(lean) <= np.abs(leans) + 1e-12).all() and (lean * leans >= 0).all()
+    assert (lean[np.sqrt(1 - leans ** 2) >= 0.97] == 0).all()            # 0.24 and less: flat
+    assert abs(lean[6]) > 0.4 and abs(lean[7]) > 0.85                    # leaning ones keep most
+
+
+def test_foreshortening_bias_changes_only_what_is_written(sequence):
+    """The wiring: the tracking is the same with and without the bias (the same state after
+    some frames); the written 3D joints are that state's joints unleaned, the written angles
+    their inverse kinematics, and the 2D joints and scores are unchanged."""
+    from torchtrack.skeleton import inverse_kinematics
+    from torchtrack.tracker import _unleaned
+
+    frames = sequence["frames"][:4]
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], RECOVERY)
+    rows, states = {}, {}
+    for bias in (0.0, 0.05):
+        tracker = build_tracker(RECOVERY.replace(foreshortening_bias=bias))
+        model, state = tracker.initialise(frames[0], sequence["ann"], focal)
+        for frame in frames[1:]:
+            state = tracker.step(model, state, frame)
+        rows[bias], states[bias] = tracker.outputs(model, state), state
+    torch.testing.assert_close(states[0.05].cam, states[0.0].cam)
+    off, on = rows[0.0], rows[0.05]
+    np.testing.assert_array_equal(on[0], off[0])
+    np.testing.assert_array_equal(on[3], off[3])
+    cam = states[0.0].cam
+    expected = _unleaned(cam, model.bone_lengths, 0.05)
+    np.testing.assert_allclose(on[1], expected.double().numpy(), atol=1e-6)
+    lean = lambda j3: np.abs(j3[1:, 2] - j3[list(PARENTS[1:]), 2])       # noqa: E731
+    assert (lean(on[1]) <= lean(off[1]) + 1e-6).all() and lean(off[1]).max() > 1e-4
+    assert (lean(on[1]) < lean(off[1]) - 1e-4).any()                       # some bone leaned
+    angles = torch.rad2deg(inverse_kinematics(expected[None], states[0.0].rot[0][None])[0])
+    np.testing.assert_allclose(on[2], angles.double().numpy(), atol=1e-4)
 
 
 def test_leg_limits_closed_form():

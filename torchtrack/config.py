@@ -45,6 +45,7 @@ class TrackerConfig:
     w_motion: float = 0.3           # motion prior: distance from the prediction, in search radii
     w_length: float = 0.6           # prior on changes of a limb's 2D foreshortening between frames
     w_depth: float = 0.2            # continuity of each bone's depth between frames
+    foreshortening_bias: float = 0.05  # a bone's 2D foreshortening read this much nearer 1 when lifting its depth (ends found a few px off make bones look shorter; 0: off)
     w_limits: float = 0.3           # joint limits of the legs: a knee bends one way, a thigh swings back only so far (0: off)
     w_facing: float = 1.0           # facing prior of the body's turn: a body that keeps walking faces the way it goes (0: off)
     torso_stiffness: float = 4.0    # how strongly neck / shoulders / hips keep their torso pose
@@ -116,6 +117,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
                  "w_depth", "w_limits", "w_facing", "torso_stiffness"):
         if getattr(cfg, name) < 0:
             raise UserError(f"{source}: {name} must be 0 (off) or more")
+    if not 0.0 <= cfg.foreshortening_bias < 1.0:
+        raise UserError(f"{source}: foreshortening_bias must be between 0 (off) and 1")
     if not 0.0 <= cfg.hidden_score <= 1.0:
         raise UserError(f"{source}: hidden_score must be between 0 and 1")
     if cfg.threads < 0:

@@ -59,7 +59,7 @@ from .config import TrackerConfig
 from .errors import UserError
 from .histogram import HistogramBhattacharyya
 from .skeleton import (JOINT_INDEX, JOINTS, PARENTS, REST_AXIS, REST_SIGN, S, SkeletonFK,
-                       bone_lengths_from_annotation, segment_ik)
+                       bone_lengths_from_annotation, inverse_kinematics, segment_ik)
 
 J = len(JOINTS)
 _IDX = JOINT_INDEX
@@ -293,6 +293,36 @@ def _clamp_ratio(ratio: torch.Tensor) -> torch.Tensor:
     return ratio.clamp(0.05, 1.0)
 
 
+def _unleaned(joints: torch.Tensor, lengths: torch.Tensor, bias: float) -> torch.Tensor:
+    """The output's 3D pose: joints ``(J, 3)`` (camera space) with each bone's foreshortening
+    read ``bias`` nearer 1, parents first. A bone leaning ``dz / L`` out of the image plane
+    shows ``r = sqrt(1 - (dz / L)^2)`` of its length ``L`` (``lengths (S,)``); it becomes
+    ``sign(dz) L sqrt(1 - min(1, r + bias)^2)``, its image direction and its length kept.
+
+    A bone lying in the image plane shows its whole length only if both its ends are found
+    exactly; the pixels by which they are off make it look shorter, never longer (a candidate
+    past the bone's length is put back at it), and near ``r = 1`` a small shortening reads as a
+    large lean (``r = 0.97`` leans a quarter of the bone out of the plane). The tracked bones
+    leaned in depth where the truth's lay in the image plane: with ``bias`` 0.05 PA-MPJPE fell
+    from 104.0 to 97.9 mm over the suite's clips (wave_plain 52.3 to 38.2 mm; first 200 frames,
+    seeds 0-5, ``docs/RESULTS.md``, the thirteenth session). Only what is written is changed:
+    the tracking itself keeps eq. 3's roots (read nearer 1 there too, the 2D error rose by 1-3
+    px on walk and dance). A ``--resume`` rebuilds its state from these written joints."""
+    out = joints.clone()
+    for j in range(1, J):
+        p = PARENTS[j]
+        bone = joints[j] - joints[p]
+        length = lengths[j - 1]
+        ratio = torch.sqrt((1 - (bone[2] / length) ** 2).clamp(0, 1))
+        dz = torch.sign(bone[2]) * length * torch.sqrt((1 - (ratio + bias).clamp(max=1) ** 2)
+                                                       .clamp_min(0))
+        xy = torch.linalg.vector_norm(bone[:2])
+        grow = torch.where(xy > 1e-9, torch.sqrt((length ** 2 - dz ** 2).clamp_min(0))
+                           / xy.clamp_min(1e-9), torch.ones_like(xy))
+        out[j] = out[p] + torch.cat([bone[:2] * grow, dz[None]])
+    return out
+
+
 def _body_forward(hip: torch.Tensor, side: torch.Tensor, pelvis: torch.Tensor,
                   spine: torch.Tensor) -> torch.Tensor:
     """The way the body faces (unit, camera frame) as one hip hypothesis sees it: the cross
@@ -464,7 +494,8 @@ class Tracker(nn.Module):
         return _dilate(_mask_from_points(uv, height, width), 9)
 
     def restore(self, model: TrackModel, state: TrackState, rows: dict) -> TrackState:
-        """The state after the last frame of an earlier run's results (for ``--resume``).
+        """The state after the last frame of an earlier run's results (for ``--resume``): the
+        written pose, which differs from the tracked one by ``foreshortening_bias`` only.
 
         Args:
             rows: arrays of the earlier rows: ``joints2d (F, J, 2)``, ``joints3d (F, J, 3)``,
@@ -1187,9 +1218,13 @@ class Tracker(nn.Module):
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """One results row: ``joints2d (J, 2)`` px, ``joints3d (J, 3)`` m, ``angles (S, 3)``
         degrees ``(z, y, x)``, ``scores (J,)``."""
+        cam, angles = state.cam, state.angles
+        if self.config.foreshortening_bias > 0:
+            cam = _unleaned(cam, model.bone_lengths.to(cam), self.config.foreshortening_bias)
+            angles = inverse_kinematics(cam[None], state.rot[0][None])[0]
         return (state.uv.detach().cpu().double().numpy(),
-                state.cam.detach().cpu().double().numpy(),
-                torch.rad2deg(state.angles).detach().cpu().double().numpy(),
+                cam.detach().cpu().double().numpy(),
+                torch.rad2deg(angles).detach().cpu().double().numpy(),
                 state.scores.clamp(0, 1).detach().cpu().double().numpy())
 
 
