@@ -58,8 +58,9 @@ from .cardboard import (ROOT, CardboardRenderer, FrameMaps, Template, TemplateGr
 from .config import TrackerConfig
 from .errors import UserError
 from .histogram import HistogramBhattacharyya
-from .skeleton import (JOINT_INDEX, JOINTS, PARENTS, REST_AXIS, REST_SIGN, S, SkeletonFK,
-                       bone_lengths_from_annotation, inverse_kinematics, segment_ik)
+from .skeleton import (JOINT_INDEX, JOINTS, LEVEL_ORDER, LEVEL_SIZES, PARENTS, REST_AXIS,
+                       REST_SIGN, S, SkeletonFK, bone_lengths_from_annotation,
+                       inverse_kinematics, segment_ik)
 
 J = len(JOINTS)
 _IDX = JOINT_INDEX
@@ -308,18 +309,21 @@ def _unleaned(joints: torch.Tensor, lengths: torch.Tensor, bias: float) -> torch
     seeds 0-5, ``docs/RESULTS.md``, the thirteenth session). Only what is written is changed:
     the tracking itself keeps eq. 3's roots (read nearer 1 there too, the 2D error rose by 1-3
     px on walk and dance). A ``--resume`` rebuilds its state from these written joints."""
-    out = joints.clone()
-    for j in range(1, J):
-        p = PARENTS[j]
-        bone = joints[j] - joints[p]
-        length = lengths[j - 1]
-        ratio = torch.sqrt((1 - (bone[2] / length) ** 2).clamp(0, 1))
-        dz = torch.sign(bone[2]) * length * torch.sqrt((1 - (ratio + bias).clamp(max=1) ** 2)
+    parents = list(PARENTS[1:])
+    bone = joints[1:] - joints[parents]                                   # (S, 3)
+    ratio = torch.sqrt((1 - (bone[:, 2] / lengths) ** 2).clamp(0, 1))
+    dz = torch.sign(bone[:, 2]) * lengths * torch.sqrt((1 - (ratio + bias).clamp(max=1) ** 2)
                                                        .clamp_min(0))
-        xy = torch.linalg.vector_norm(bone[:2])
-        grow = torch.where(xy > 1e-9, torch.sqrt((length ** 2 - dz ** 2).clamp_min(0))
-                           / xy.clamp_min(1e-9), torch.ones_like(xy))
-        out[j] = out[p] + torch.cat([bone[:2] * grow, dz[None]])
+    xy = torch.linalg.vector_norm(bone[:, :2], dim=-1)
+    grow = torch.where(xy > 1e-9, torch.sqrt((lengths ** 2 - dz ** 2).clamp_min(0))
+                       / xy.clamp_min(1e-9), torch.ones_like(xy))
+    bone = torch.cat([bone[:, :2] * grow[:, None], dz[:, None]], -1)
+    out = joints.clone()
+    start = 0
+    for size in LEVEL_SIZES:                      # parents first, a tree level at a time
+        idx = list(LEVEL_ORDER[start:start + size])
+        start += size
+        out[idx] = out[[PARENTS[j] for j in idx]] + bone[[j - 1 for j in idx]]
     return out
 
 
