@@ -21,7 +21,7 @@ hidden_score: 0.15           # match credited for a template's share that cannot
 w_motion: 0.3                # motion prior: distance from the prediction, in search radii
 w_length: 0.6                # prior on changes of a limb's 2D foreshortening between frames
 w_depth: 0.2                 # continuity of each bone's depth between frames
-foreshortening_bias: 0.05    # a bone's 2D foreshortening read this much nearer 1 when lifting its depth (ends found a few px off make bones look shorter; 0: off)
+foreshortening_bias: 0.05    # the written 3D pose reads each bone's 2D foreshortening this much nearer 1 (ends found a few px off make bones look shorter; 0: off)
 w_limits: 0.3                # joint limits of the legs: a knee bends one way, a thigh swings back only so far (0: off)
 w_facing: 1.0                # facing prior of the body's turn: a body that keeps walking faces the way it goes (0: off)
 torso_stiffness: 4.0         # how strongly neck / shoulders / hips keep their torso pose

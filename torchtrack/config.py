@@ -45,7 +45,7 @@ class TrackerConfig:
     w_motion: float = 0.3           # motion prior: distance from the prediction, in search radii
     w_length: float = 0.6           # prior on changes of a limb's 2D foreshortening between frames
     w_depth: float = 0.2            # continuity of each bone's depth between frames
-    foreshortening_bias: float = 0.05  # a bone's 2D foreshortening read this much nearer 1 when lifting its depth (ends found a few px off make bones look shorter; 0: off)
+    foreshortening_bias: float = 0.05  # the written 3D pose reads each bone's 2D foreshortening this much nearer 1 (ends found a few px off make bones look shorter; 0: off)
     w_limits: float = 0.3           # joint limits of the legs: a knee bends one way, a thigh swings back only so far (0: off)
     w_facing: float = 1.0           # facing prior of the body's turn: a body that keeps walking faces the way it goes (0: off)
     torso_stiffness: float = 4.0    # how strongly neck / shoulders / hips keep their torso pose

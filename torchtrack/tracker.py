@@ -34,7 +34,9 @@ that cannot be seen (``hidden_score``: a limb behind the body is not forced out)
 self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair leaves the
 foreground it can reach unexplained, it is placed again from the annotated pose, see
 ``Tracker._restart``), and the body's turn about its vertical axis (``turn_candidates``:
-shoulders and hips turned together before the limbs are searched, see ``Tracker._turn``).
+shoulders and hips turned together before the limbs are searched, see ``Tracker._turn``); the
+written 3D pose reads each bone's foreshortening ``foreshortening_bias`` nearer 1
+(:func:`_unleaned`).
 
 Conventions: see :mod:`torchtrack.skeleton` (axes, Euler order) and :mod:`torchtrack.camera`.
 Everything per frame lives in :class:`TrackState`; what is fixed for a video lives in
