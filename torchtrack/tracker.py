@@ -409,6 +409,7 @@ class Tracker(nn.Module):
     # Initialisation
     # ----------------------------------------------------------------------------------------
 
+    @torch.inference_mode()
     def initialise(self, frame_bgr: np.ndarray, ann: Annotation, focal_px: float, *,
                    device: torch.device | str = "cpu") -> tuple[TrackModel, TrackState]:
         """Build the video's model from its annotated frame, and the first state.
@@ -499,6 +500,7 @@ class Tracker(nn.Module):
         uv = cardboard.uv_px[cardboard.weight > 0]
         return _dilate(_mask_from_points(uv, height, width), 9)
 
+    @torch.inference_mode()
     def restore(self, model: TrackModel, state: TrackState, rows: dict) -> TrackState:
         """The state after the last frame of an earlier run's results (for ``--resume``): the
         written pose, which differs from the tracked one by ``foreshortening_bias`` only.
@@ -537,6 +539,7 @@ class Tracker(nn.Module):
     # Tracking one frame
     # ----------------------------------------------------------------------------------------
 
+    @torch.inference_mode()
     def step(self, model: TrackModel, state: TrackState, frame_bgr: np.ndarray) -> TrackState:
         """Track one frame: ``(H, W, 3)`` uint8 BGR -> the new :class:`TrackState`."""
         width, height = model.image_size
@@ -1220,6 +1223,7 @@ class Tracker(nn.Module):
     # Output
     # ----------------------------------------------------------------------------------------
 
+    @torch.inference_mode()
     def outputs(self, model: TrackModel, state: TrackState
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """One results row: ``joints2d (J, 2)`` px, ``joints3d (J, 3)`` m, ``angles (S, 3)``
