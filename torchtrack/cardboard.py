@@ -73,6 +73,9 @@ class Template:
             just outside), or None: :func:`score_poses` then also gives each pose's edge score.
         part_bins: ``(K + 1,)`` bool, the bins that hold at least ``EDGE_PART`` of the
             reference histogram (the part's own colours; never the sentinel), with ``edge_h``.
+        points_h: ``(4, P + 2 E)`` ``local_h`` and ``edge_h`` end to end (the edge pairs ride
+            along in the scoring's one product).
+        bins_small: ``bins`` in the frame maps' dtype (``uint8`` when ``K < 255``, else int32).
     """
     local: torch.Tensor
     colors: torch.Tensor
@@ -86,6 +89,8 @@ class Template:
     radius: torch.Tensor
     edge_h: torch.Tensor | None = None
     part_bins: torch.Tensor | None = None
+    points_h: torch.Tensor | None = None
+    bins_small: torch.Tensor | None = None
 
     @staticmethod
     def make(local, colors, bins, weight, along, ref_hist, edges=None) -> "Template":
@@ -99,12 +104,19 @@ class Template:
             edge_h = torch.cat([edges.T, edges.new_ones(1, edges.shape[0])], 0).contiguous()
             part = torch.cat([ref_hist >= EDGE_PART, ref_hist.new_zeros(1, dtype=torch.bool)])
             radius = torch.maximum(radius, edges.norm(dim=-1).max())
-        return Template(local, colors, bins, weight, along, ref_hist, local_h.contiguous(),
-                        sqrt_ref, weight.sum(), radius, edge_h, part)
+        local_h = local_h.contiguous()
+        points_h = local_h if edge_h is None else torch.cat([local_h, edge_h], 1).contiguous()
+        small = bins.to(torch.uint8 if ref_hist.shape[-1] < 255 else torch.int32)
+        return Template(local, colors, bins, weight, along, ref_hist, local_h, sqrt_ref,
+                        weight.sum(), radius, edge_h, part, points_h, small)
 
     @property
     def num_pixels(self) -> int:
         return self.local.shape[0]
+
+    def without_edges(self) -> "Template":
+        """The template without its edge pairs (no edge score; the same ``radius``)."""
+        return replace(self, edge_h=None, part_bins=None, points_h=self.local_h)
 
     def subset(self, index: torch.Tensor) -> "Template":
         """The template restricted to pixels ``index`` ``(P_eval,)`` (reference unchanged)."""
@@ -645,7 +657,10 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
     denom = valid_w.clamp_min(torch.finfo(weight.dtype).tiny)
     bc = (counts.sqrt_() @ template.sqrt_ref) / denom.sqrt()
     bc = torch.where(valid_w > 0, bc, torch.zeros_like(bc))
-    same = got == template.bins.to(got.dtype)                          # (N, P)
+    own = template.bins_small
+    if own is None or own.dtype != got.dtype:
+        own = template.bins.to(got.dtype)
+    same = got == own                                                  # (N, P)
     # bool -> float through a uint8 view: a plain byte conversion, ~5x faster on CPU.
     agreement = same.view(torch.uint8).to(weight.dtype) @ weight / denom
     if maps.fg is not None:
@@ -743,7 +758,10 @@ def score_poses(maps: FrameMaps, template: Template | TemplateGroup, rotation: t
     group = TemplateGroup.of(template)
     if rotation.shape[0] % group.size:
         raise UserError(f"{rotation.shape[0]} poses do not split into {group.size} equal blocks")
+    if len({t.edge_h is None for t in group.templates}) > 1:
+        raise UserError("the templates of one call must all have edge points, or none")
     n = rotation.shape[0] // group.size
+    projection, bad = _projections(group, rotation, origin_cam, focal_px, principal_px)
     if tile is None:
         tile = CPU_TILE if rotation.device.type == "cpu" else n
     # Equal tiles (666 -> 2 x 333, not 512 + 154), so that pool threads finish together; with
@@ -753,56 +771,65 @@ def score_poses(maps: FrameMaps, template: Template | TemplateGroup, rotation: t
         count = max(count, 2)
     size = -(-n // count)
     tiles = [(g, g * n + i) for g in range(group.size) for i in range(0, n, size)]
-    if len(tiles) == 1:
-        return _score_poses_tile(maps.group_depth(0), group.templates[0], rotation, origin_cam,
-                                 focal_px, principal_px)
 
-    def run(tile_: tuple[int, int]) -> Scores:
+    def run(tile_: tuple[int, int]) -> tuple[torch.Tensor, ...]:
         g, i = tile_
         end = min(i + size, (g + 1) * n)
-        return _score_poses_tile(maps.group_depth(g), group.templates[g], rotation[i:end],
-                                 origin_cam[i:end], focal_px, principal_px)
-    parts = list(executor.map(run, tiles) if executor is not None else map(run, tiles))
-    if len({q.edge is None for q in parts}) > 1:
-        raise UserError("the templates of one call must all have edge points, or none")
-    return Scores(*(torch.cat(t) for t in zip(*(q.terms() for q in parts))))
+        return _score_poses_tile(maps.group_depth(g), group.templates[g], projection[i:end])
+    if len(tiles) == 1:
+        terms = run(tiles[0])
+    else:
+        parts = list(executor.map(run, tiles) if executor is not None else map(run, tiles))
+        terms = tuple(torch.cat(t) for t in zip(*parts))
+    # The poses too near the camera or not finite: 0 (masked once, after the tiles).
+    return Scores(*torch.stack(terms).masked_fill_(bad, 0.0).unbind(0))
 
 
-def _score_poses_tile(maps: FrameMaps, template: Template, rotation: torch.Tensor,
-                      origin_cam: torch.Tensor, focal_px: float,
-                      principal_px: tuple[float, float]) -> Scores:
-    n, p = rotation.shape[0], template.num_pixels
+def _projections(group: TemplateGroup, rotation: torch.Tensor, origin_cam: torch.Tensor,
+                 focal_px: float, principal_px: tuple[float, float]
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each pose's ``(3, 4)`` projection of homogeneous rest-frame points to ``(f x + cx z +
+    1.5 z, f y + cy z + 1.5 z, z)`` (the shift of :func:`_padded_index` folded in), and which
+    poses are scored 0: ``((N, 3, 4), (N,) bool)``.
+
+    A pose whose origin is within its template's ``radius + NEAR_M`` of the camera plane, or
+    whose pose is not finite, is swapped for a harmless one first, so that no per-pixel test
+    (and no host sync) is needed for it. (A sum of the 12 entries is finite exactly when all
+    are, for any pose below 1e37 m.)"""
+    n = rotation.shape[0]
     f = float(focal_px)
     shift = (float(principal_px[0]) + 1.5, float(principal_px[1]) + 1.5)
     camera = rotation.new_tensor([[f, 0.0, shift[0]], [0.0, f, shift[1]], [0.0, 0.0, 1.0]])
     pose = torch.cat([rotation, origin_cam[:, :, None]], 2)             # (N, 3, 4)
-    # Candidates too near the camera or not finite are scored 0; their pose is swapped for a
-    # harmless one first, so that no per-pixel test (and no host sync) is needed for them.
-    # (A sum of the 12 entries is finite exactly when all are, for any pose below 1e37 m.)
-    bad = ((origin_cam[:, 2] - template.radius) <= NEAR_M) | ~pose.view(n, 12).sum(1).isfinite()
+    if group.size == 1:
+        radius = group.templates[0].radius
+    else:
+        radius = torch.stack([t.radius for t in group.templates]).repeat_interleave(
+            n // group.size)
+    bad = ((origin_cam[:, 2] - radius) <= NEAR_M) | ~pose.view(n, 12).sum(1).isfinite()
     safe = pose.new_tensor([[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 1.0]])
-    pose = camera @ torch.where(bad[:, None, None], safe, pose)
-    points = template.local_h
-    if template.edge_h is not None:         # the edge pairs ride along in the same product
-        points = torch.cat([points, template.edge_h], 1)
-    cam = torch.mm(pose.reshape(n * 3, 4), points).view(n, 3, -1)
+    return camera @ torch.where(bad[:, None, None], safe, pose), bad
+
+
+def _score_poses_tile(maps: FrameMaps, template: Template, projection: torch.Tensor
+                      ) -> tuple[torch.Tensor, ...]:
+    """The :class:`Scores` terms of ``(n, 3, 4)`` projections of one template (before the
+    poses of :func:`_projections`' ``bad`` are masked)."""
+    n, p = projection.shape[0], template.num_pixels
+    cam = torch.mm(projection.reshape(n * 3, 4), template.points_h).view(n, 3, -1)
     depth = cam[:, 2].clamp_min_(NEAR_M)                                # (N, P), in place
     uv_shifted = cam[:, :2].div_(depth[:, None])                        # (N, 2, P), in place
     flat = _padded_index(uv_shifted, maps.width, maps.height)
     scores = _score_index(maps, flat[:, :p], depth[:, :p], template)
-    edge = None
-    if template.edge_h is not None:
-        # Outside the frame a point reads the sentinel bin K: never one of the part's colours,
-        # and a pair whose outer point is outside is no evidence of an outline.
-        got = maps.bins.index_select(0, flat[:, p:].reshape(-1)).long()
-        part = template.part_bins.index_select(0, got).view(n, 2, -1)
-        outside = got.view(n, 2, -1)[:, 1] != maps.num_bins             # in the frame
-        edge = (part[:, 0] & ~part[:, 1] & outside).view(torch.uint8).sum(1)
-        edge = edge.to(depth.dtype) / part.shape[2]
-    zero = torch.zeros_like(scores.coverage)
-    return Scores(*(torch.where(bad, zero, t) for t in (
-        scores.bhattacharyya, scores.agreement, scores.coverage, scores.foreground)),
-        edge=None if edge is None else torch.where(bad, zero, edge))
+    if template.edge_h is None:
+        return scores.terms()
+    # Outside the frame a point reads the sentinel bin K: never one of the part's colours,
+    # and a pair whose outer point is outside is no evidence of an outline.
+    got = maps.bins.index_select(0, flat[:, p:].reshape(-1)).long()
+    part = template.part_bins.index_select(0, got).view(n, 2, -1)
+    outside = got.view(n, 2, -1)[:, 1] != maps.num_bins             # in the frame
+    edge = (part[:, 0] & ~part[:, 1] & outside).view(torch.uint8).sum(1)
+    return scores.terms() + (edge.to(depth.dtype) / part.shape[2],)
 
 
 def score_candidates_reference(image: torch.Tensor, uv_px: torch.Tensor, template: Template, *,

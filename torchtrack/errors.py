@@ -32,17 +32,20 @@ def check_tensor(x: object, name: str, dims: Sequence[int | str | None], *,
     """
     if not isinstance(x, torch.Tensor):
         raise UserError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
-    dims = list(dims)
-    spec = "(" + ", ".join(str(d) for d in dims) + ")"
+    shape = x.shape
     lead = bool(dims) and dims[0] == "*"
     fixed = dims[1:] if lead else dims
-    if (lead and x.dim() < len(fixed)) or (not lead and x.dim() != len(fixed)):
-        raise UserError(f"{name} must have shape {spec}, got {tuple(x.shape)}")
-    offset = x.dim() - len(fixed)
+    offset = len(shape) - len(fixed)
+    if offset < 0 or (offset and not lead):
+        raise UserError(f"{name} must have shape {_spec(dims)}, got {tuple(shape)}")
     for i, d in enumerate(fixed):
-        if isinstance(d, int) and x.shape[offset + i] != d:
-            label = f"dimension {offset + i}"
-            raise UserError(f"{name} must have shape {spec}: {label} is {x.shape[offset + i]}, expected {d}")
+        if isinstance(d, int) and shape[offset + i] != d:
+            raise UserError(f"{name} must have shape {_spec(dims)}: dimension {offset + i} is "
+                            f"{shape[offset + i]}, expected {d}")
     if finite and x.is_floating_point() and x.numel() and not bool(torch.isfinite(x).all()):
         raise UserError(f"{name} contains NaN or infinite values")
     return x
+
+
+def _spec(dims: Sequence[int | str | None]) -> str:
+    return "(" + ", ".join(str(d) for d in dims) + ")"

@@ -457,7 +457,7 @@ class Tracker(nn.Module):
         fk = self.skeleton(angles0[None], lengths, cam0[None, 0])
         templates = tuple(renderer.template(r, subsets[r]) for r in range(S + 1))
         if cfg.w_edge <= 0:                 # not scored: not computed
-            templates = tuple(replace(t, edge_h=None) for t in templates)
+            templates = tuple(t.without_edges() for t in templates)
         splat_local = []
         for seg in range(S):
             tpl = renderer.template(seg)
