@@ -380,6 +380,11 @@ def deform_template(local: torch.Tensor, rotation: torch.Tensor, origin_cam: tor
     check_tensor(local, "local", ["P", 3])
     check_tensor(rotation, "rotation", ["N", 3, 3])
     check_tensor(origin_cam, "origin_cam", [rotation.shape[0], 3])
+    return _deform(local, rotation, origin_cam, focal_px, principal_px)
+
+
+def _deform(local, rotation, origin_cam, focal_px, principal_px):
+    """:func:`deform_template` without its checks (for inputs the tracker made itself)."""
     cam = torch.matmul(rotation, local.T) + origin_cam[:, :, None]    # (N, 3, P)
     depth = cam[:, 2]
     cx, cy = principal_px[0], principal_px[1]

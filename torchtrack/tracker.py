@@ -56,7 +56,7 @@ from torch import nn
 from .annotation import Annotation
 from .camera import calibrate_k, focal_from_fov, solve_child_depth
 from .cardboard import (ROOT, CardboardRenderer, FrameMaps, Template, TemplateGroup,
-                        build_cardboard, deform_template, prepare_frame, score_poses)
+                        _deform, build_cardboard, prepare_frame, score_poses)
 from .config import TrackerConfig
 from .errors import UserError
 from .histogram import HistogramBhattacharyya
@@ -1170,7 +1170,7 @@ class Tracker(nn.Module):
         angles[j - 1] = placed.angles[best]
         scores[j] = placed.match[best]
         seg = j - 1
-        pix_uv, pix_z = deform_template(model.splat_local[seg], placed.rot[best][None],
+        pix_uv, pix_z = _deform(model.splat_local[seg], placed.rot[best][None],
                                         cam[PARENTS[j]][None], model.focal_px,
                                         model.principal_px)
         _splat_into(maps, pix_uv[0], pix_z[0] - _OCCLUSION_M, model.splat_radius[seg])
