@@ -73,8 +73,6 @@ class Template:
             just outside), or None: :func:`score_poses` then also gives each pose's edge score.
         part_bins: ``(K + 1,)`` bool, the bins that hold at least ``EDGE_PART`` of the
             reference histogram (the part's own colours; never the sentinel), with ``edge_h``.
-        points_h: ``(4, P + 2 E)`` ``local_h`` and ``edge_h`` end to end (the edge pairs ride
-            along in the scoring's one product).
         bins_small: ``bins`` in the frame maps' dtype (``uint8`` when ``K < 255``, else int32).
     """
     local: torch.Tensor
@@ -89,7 +87,6 @@ class Template:
     radius: torch.Tensor
     edge_h: torch.Tensor | None = None
     part_bins: torch.Tensor | None = None
-    points_h: torch.Tensor | None = None
     bins_small: torch.Tensor | None = None
 
     @staticmethod
@@ -105,10 +102,9 @@ class Template:
             part = torch.cat([ref_hist >= EDGE_PART, ref_hist.new_zeros(1, dtype=torch.bool)])
             radius = torch.maximum(radius, edges.norm(dim=-1).max())
         local_h = local_h.contiguous()
-        points_h = local_h if edge_h is None else torch.cat([local_h, edge_h], 1).contiguous()
         small = bins.to(torch.uint8 if ref_hist.shape[-1] < 255 else torch.int32)
         return Template(local, colors, bins, weight, along, ref_hist, local_h, sqrt_ref,
-                        weight.sum(), radius, edge_h, part, points_h, small)
+                        weight.sum(), radius, edge_h, part, small)
 
     @property
     def num_pixels(self) -> int:
@@ -116,7 +112,7 @@ class Template:
 
     def without_edges(self) -> "Template":
         """The template without its edge pairs (no edge score; the same ``radius``)."""
-        return replace(self, edge_h=None, part_bins=None, points_h=self.local_h)
+        return replace(self, edge_h=None, part_bins=None)
 
     def subset(self, index: torch.Tensor) -> "Template":
         """The template restricted to pixels ``index`` ``(P_eval,)`` (reference unchanged)."""
@@ -647,13 +643,20 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
     n, p = flat.shape
     k = maps.num_bins
     weight = template.weight
-    hidden = None
+    shown = None                                   # (N, P) uint8: 1 where not hidden
     if maps.depth is not None and depth is not None:
         hidden = maps.depth.index_select(0, flat.reshape(-1)).view(n, p) < depth
-        # A hidden pixel looks up padded index 0 instead, a border pixel: sentinel bin K and
-        # foreground 0, as if masked (one masked_fill instead of one per map).
-        flat = flat.masked_fill(hidden, 0)
+        if maps.bins.dtype == torch.uint8:
+            shown = (~hidden).view(torch.uint8)
+        else:
+            # A hidden pixel looks up padded index 0 instead, a border pixel: sentinel bin K
+            # and foreground 0, as if masked.
+            flat = flat.masked_fill(hidden, 0)
     got = maps.bins.index_select(0, flat.reshape(-1)).view(n, p)      # (N, P) bins
+    if shown is not None:
+        # Hidden pixels read the sentinel bin K, the largest: byte arithmetic is far cheaper
+        # here than a masked_fill (measured: 23 against 148 us for 512 x 256).
+        got = torch.maximum(got, (1 - shown) * k)
     # Empty bins start at a tiny normal number, not 0: sqrt(0) is ~30x slower than sqrt(x)
     # on some x86 CPUs (measured here), and 1e-30 changes no score by more than 1e-14.
     counts = torch.full((n, k + 1), _COUNT_FLOOR, dtype=weight.dtype, device=weight.device)
@@ -670,6 +673,8 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
     agreement = same.view(torch.uint8).to(weight.dtype) @ weight / denom
     if maps.fg is not None:
         fg = maps.fg.index_select(0, flat.reshape(-1)).view(n, p)
+        if shown is not None:
+            fg = fg * shown
         foreground = fg.to(weight.dtype) @ weight / (255 * denom)
     else:
         foreground = torch.ones_like(valid_w)
@@ -682,16 +687,16 @@ def _padded_index(uv_shifted: torch.Tensor, width: int, height: int) -> torch.Te
     """Padded flat index of each point's nearest pixel, the border where outside the frame.
 
     Args:
-        uv_shifted: ``(N, 2, P)`` pixel positions plus 1.5 (so every clamped value is positive
+        uv_shifted: ``(2, N, P)`` pixel positions plus 1.5 (so every clamped value is positive
             and truncation is the floor of ``u + 0.5`` in padded coordinates); clamped in place.
 
     Returns:
         ``(N, P)`` int32 indices into the ``(H + 2) * (W + 2)`` maps.
     """
-    uv_shifted[:, 0].clamp_(0.5, width + 1.5)
-    uv_shifted[:, 1].clamp_(0.5, height + 1.5)
-    uv_i = uv_shifted.to(torch.int32)                                   # (N, 2, P)
-    return torch.add(uv_i[:, 0], uv_i[:, 1], alpha=width + 2)
+    uv_shifted[0].clamp_(0.5, width + 1.5)
+    uv_shifted[1].clamp_(0.5, height + 1.5)
+    uv_i = uv_shifted.to(torch.int32)                                   # (2, N, P)
+    return torch.add(uv_i[0], uv_i[1], alpha=width + 2)
 
 
 def score_candidates(maps: FrameMaps, uv_px: torch.Tensor, template: Template,
@@ -708,7 +713,7 @@ def score_candidates(maps: FrameMaps, uv_px: torch.Tensor, template: Template,
         :class:`Scores`.
     """
     check_tensor(uv_px, "uv_px", ["N", template.num_pixels, 2], finite=False)
-    shifted = uv_px.nan_to_num(-math.inf).transpose(1, 2) + 1.5        # (N, 2, P)
+    shifted = uv_px.nan_to_num(-math.inf).permute(2, 0, 1) + 1.5       # (2, N, P)
     return _score_index(maps, _padded_index(shifted, maps.width, maps.height), depth, template)
 
 
@@ -820,17 +825,22 @@ def _score_poses_tile(maps: FrameMaps, template: Template, projection: torch.Ten
                       ) -> tuple[torch.Tensor, ...]:
     """The :class:`Scores` terms of ``(n, 3, 4)`` projections of one template (before the
     poses of :func:`_projections`' ``bad`` are masked)."""
-    n, p = projection.shape[0], template.num_pixels
-    cam = torch.mm(projection.reshape(n * 3, 4), template.points_h).view(n, 3, -1)
-    depth = cam[:, 2].clamp_min_(NEAR_M)                                # (N, P), in place
-    uv_shifted = cam[:, :2].div_(depth[:, None])                        # (N, 2, P), in place
-    flat = _padded_index(uv_shifted, maps.width, maps.height)
-    scores = _score_index(maps, flat[:, :p], depth[:, :p], template)
+    n = projection.shape[0]
+    # Rows (u, v, z) outermost, so that each is a contiguous (n, P) block for what follows.
+    rows = projection.transpose(0, 1).reshape(3 * n, 4)
+
+    def project(points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        cam = torch.mm(rows, points).view(3, n, -1)
+        depth = cam[2].clamp_min_(NEAR_M)                               # (n, P), in place
+        uv_shifted = cam[:2].div_(depth)                                # (2, n, P), in place
+        return _padded_index(uv_shifted, maps.width, maps.height), depth
+    flat, depth = project(template.local_h)
+    scores = _score_index(maps, flat, depth, template)
     if template.edge_h is None:
         return scores.terms()
     # Outside the frame a point reads the sentinel bin K: never one of the part's colours,
     # and a pair whose outer point is outside is no evidence of an outline.
-    got = maps.bins.index_select(0, flat[:, p:].reshape(-1)).long()
+    got = maps.bins.index_select(0, project(template.edge_h)[0].reshape(-1)).long()
     part = template.part_bins.index_select(0, got).view(n, 2, -1)
     outside = got.view(n, 2, -1)[:, 1] != maps.num_bins             # in the frame
     edge = (part[:, 0] & ~part[:, 1] & outside).view(torch.uint8).sum(1)
