@@ -13,6 +13,7 @@ coarse_pixels: 0             # of those, scored in the coarse passes before each
 fov_deg: 60.0                # horizontal field of view assumed without focal_px / calibration
 root_scale_search: 0.04      # relative range of the root's scale searched per frame (0: fixed, as the paper)
 depth_candidates: 48         # the root's depths tried again per frame, scored with the torso and head (0: off)
+depth_reach: 0.02            # largest nudge per frame of the root's predicted depth towards the camera where the shins and head could run on past their ends (a body drawn too small; 0: off)
 w_hist: 1.0                  # weight of the colour-histogram Bhattacharyya coefficient
 w_layout: 1.0                # weight of the per-pixel colour agreement with the deformed template
 w_foreground: 0.5            # weight of the share of foreground pixels under the template

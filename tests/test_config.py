@@ -36,6 +36,7 @@ def test_overrides_and_file(tmp_path):
     ("foreshortening_bias: 1.5\n", "foreshortening_bias must be between 0 \\(off\\) and 1"),
     ("turn_candidates: -1\n", "turn_candidates must be 0 \\(off\\) or more"),
     ("depth_candidates: -1\n", "depth_candidates must be 0 \\(off\\) or more"),
+    ("depth_reach: 0.5\n", "depth_reach must be between 0 \\(off\\) and 0.5"),
     ("torso_depth: 1.5\n", "torso_depth must be between 0"),
     ("[1, 2\n", "not valid YAML"),
 ])

@@ -446,6 +446,38 @@ def test_root_depth_follows_a_body_coming_nearer(sequence):
     assert abs(ratio[0] - truth) > 2 * abs(ratio[48] - truth), ratio
 
 
+def test_reach_sees_a_body_drawn_too_small(sequence):
+    """``depth_reach`` (``Tracker._reach``): the first frame's pose scored on the first frame
+    zoomed about the pelvis. Where the image matches the pose (zoom 1) the shins and head end
+    where placed and stretching them costs (measured -0.24, the least of the three), far below
+    the level from which the depth is nudged nearer; where the body shows 10-20% larger than
+    drawn all three run on past their ends and the stretched rectangles match as well or
+    better (measured +0.03 and +0.005), past the level of the full nudge. (Drawn too large,
+    zoom 0.8-0.9, it reads -0.04: a partial nudge the wrong way, which the depth search
+    undoes, since rectangles overrunning the body are what it tells best.)"""
+    import cv2
+
+    from torchtrack.tracker import _REACH_FROM, _REACH_FULL, _frame_tensor
+
+    frame0 = sequence["frames"][0]
+    pelvis = sequence["ann"].joints_uv[0]
+    cfg = RECOVERY.replace(depth_reach=0.02, foreground=False)
+    tracker = build_tracker(cfg)
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], cfg)
+    model, state = tracker.initialise(frame0, sequence["ann"], focal)
+    reach = {}
+    for m in (1.0, 1.1, 1.2):
+        img = cv2.warpAffine(frame0, np.float32([[m, 0, (1 - m) * pelvis[0]],
+                                                 [0, m, (1 - m) * pelvis[1]]]),
+                             frame0.shape[1::-1], flags=cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+        bins = tracker.histogram.quantize(_frame_tensor(img, torch.device("cpu")))
+        with torch.inference_mode():
+            reach[m] = float(tracker._reach(model, bins, None, state.cam, state.rot))
+    assert reach[1.0] < _REACH_FROM - 0.1, reach
+    assert min(reach[1.1], reach[1.2]) > _REACH_FULL, reach
+
+
 def test_coarse_templates_are_a_fixed_subset_of_the_scored_pixels(sequence):
     """``coarse_pixels``: each segment's coarse template holds that many of its scored
     pixels, with their colours, bins and weights, the reference histogram unchanged; the

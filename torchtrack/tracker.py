@@ -7,7 +7,8 @@ Per frame, parents before children:
 2. The root (pelvis) is found by local search over image translation and scale, scored by its
    own rectangle together with the torso's rectangle carried rigidly at its last pose; then
    its depth once more, with the shoulders, hips, neck and head carried along
-   (``depth_candidates``, see ``Tracker._root_depth``).
+   (``depth_candidates``, see ``Tracker._root_depth``), predicted nearer where last frame's
+   shins and head could run on past their ends (``depth_reach``, ``Tracker._reach``).
 3. Every other joint draws candidates around its predicted position, in polar form about its
    already placed parent (direction and foreshortening of the bone); each 2D candidate gets
    both depth roots of eq. 3, IK gives its Euler angles, FK its deformed template, and all of
@@ -90,6 +91,12 @@ _OCCLUSION_M = 0.08     # a pixel counts as in front of a placed segment only th
 _ROOT_PRIOR = 2.25      # the root's motion prior's width, in search radii: at 1.5 it lost jumps
 #                         at take-off, where the pelvis turns from sinking to rising in a frame
 _ROOT_LOST = 0.25       # how far the root's recovery share spreads per poorly matched frame
+_REACH_JOINTS = (_IDX["r_ankle"], _IDX["l_ankle"], _IDX["head"])   # see Tracker._reach
+_REACH_STRETCH = 1.25   # the rectangles' length probed past their ends
+_REACH_FROM = -0.05     # the least of their reaches from which the root's depth is nudged
+_REACH_FULL = -0.02     # nearer, and from which by all of depth_reach
+_REACH_KEEP = 0.8       # the share of the reach's moving average kept per frame: a lag lasts,
+#                         a shin on a background of its colour passes
 _DEPTH_KEEP = 0.5       # the share of the root's last change of depth predicted for this frame
 _DEPTH_JOINTS = tuple(_IDX[n] for n in ("spine", "neck", "head", "r_shoulder", "l_shoulder",
                                         "r_hip", "l_hip"))   # rectangles that score the depth
@@ -213,6 +220,10 @@ class TrackState:
         walk: ``(2,)`` the pelvis's sustained motion in the camera's xz plane, metres per
             frame: a moving average (``_WALK_KEEP``) of its moves, depth counted half (the
             scale search makes it noisy); what the facing prior (``w_facing``) reads.
+        reach: ``()`` how much better the shins' and the head's rectangles matched run on
+            past their ends than as placed, the least of the three (:meth:`Tracker._reach`),
+            a moving average (``_REACH_KEEP``) over the frames; None where not measured
+            (``depth_reach`` off, the first frame, a state just restored).
     """
     frame: int
     uv: torch.Tensor
@@ -228,6 +239,7 @@ class TrackState:
     generator: torch.Generator
     turn: torch.Tensor | None = None
     walk: torch.Tensor | None = None
+    reach: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -607,6 +619,11 @@ class Tracker(nn.Module):
         new = replace(state, frame=state.frame + 1, uv=uv, cam=cam, rot=rot, angles=angles,
                       vel=vel, dz_vel=dz_vel, scores=scores, weak=weak, turn=about.turn,
                       walk=_walked(state.walk, state.cam[0], cam[0]))
+        if cfg.depth_reach > 0 and cfg.depth_candidates > 0 and cfg.root_scale_search > 0:
+            reach = self._reach(model, bins, fg, cam, rot)
+            if state.reach is not None:
+                reach = _REACH_KEEP * state.reach + (1 - _REACH_KEEP) * reach
+            new = replace(new, reach=reach)
         if state.background is not None:
             new = self._update_background(new, maps, img_f)
         return new
@@ -665,7 +682,12 @@ class Tracker(nn.Module):
         pelvis's rectangle with the torso's, the shoulders', the hips' and the head's carried
         rigidly at their last pose, less the root's depth prior about the prediction. The
         pelvis's and the spine's rectangles alone hardly change with a few percent of scale:
-        without this a body coming towards the camera kept its first size, or shrank."""
+        without this a body coming towards the camera kept its first size, or shrank.
+
+        Nor can the torso's rectangles tell a 20% change of scale once it has built up, and
+        the prior then holds the lag: with ``depth_reach`` the prediction is taken up to that
+        share nearer where the recent frames' :meth:`_reach` says the shins and the head run on
+        past their ends (from ``_REACH_FROM``, all of it from ``_REACH_FULL``)."""
         cfg = self.config
         n = cfg.depth_candidates
         dev, dt = state.uv.device, state.uv.dtype
@@ -673,6 +695,10 @@ class Tracker(nn.Module):
         c = torch.tensor(model.principal_px, dtype=dt, device=dev)
         s_prev = state.cam[0, 2] / f
         s_pred = (state.cam[0, 2] + _DEPTH_KEEP * state.dz_vel[0]) / f
+        if cfg.depth_reach > 0 and state.reach is not None:
+            # Shins and head that run on past their ends: the body is nearer than drawn.
+            s_pred = s_pred * (1 - cfg.depth_reach * ((state.reach - _REACH_FROM)
+                                                      / (_REACH_FULL - _REACH_FROM)).clamp(0, 1))
         scale = s_pred * (1 + cfg.root_scale_search * (2 * torch.rand(
             n, generator=state.generator, device=dev, dtype=dt) - 1))
         scale[0] = cam[0, 2] / f                 # the root search's choice
@@ -690,6 +716,27 @@ class Tracker(nn.Module):
         ds2 = ((scale - s_pred) / (s_prev * cfg.root_scale_search * 0.5)) ** 2
         best = int(torch.argmax(match - 0.5 * cfg.w_depth * _bounded(ds2)))
         cam[0] = root_cam[best]
+
+    def _reach(self, model: TrackModel, bins: torch.Tensor, fg: torch.Tensor | None, cam,
+               rot) -> torch.Tensor:
+        """How much better the shins' and the head's rectangles match ``_REACH_STRETCH`` times
+        as long (run on past the ankles and the top of the head) than as placed, the least of
+        the three: near 0 or above where the image shows more of all three beyond their ends,
+        as when the body is drawn too small (its bones' 2D lengths capped by a depth that lags
+        a body coming nearer); around -0.1 where they end as placed. The least, not the sum:
+        one of them running on (a shin on a background of its colour, the head on dark hair's
+        clutter) must not move the depth. Scored on this frame's maps without claims or
+        occluders."""
+        maps = prepare_frame(bins, fg=fg)
+        rotations, origins = [], []
+        for j in _REACH_JOINTS:
+            stretch = torch.ones(3, dtype=rot.dtype, device=rot.device)
+            stretch[REST_AXIS[j - 1]] = _REACH_STRETCH
+            rotations += [rot[j][None], (rot[j] * stretch)[None]]
+            origins.append(cam[PARENTS[j]].expand(2, 3))
+        group = _rects(model, "reach", tuple(j - 1 for j in _REACH_JOINTS))
+        match = self._score(model, maps, group, torch.cat(rotations), torch.cat(origins))
+        return (match[1::2] - match[0::2]).min()
 
     def _turn(self, model: TrackModel, state: TrackState, maps: FrameMaps, uv, cam,
               rot) -> TrackState:
