@@ -457,6 +457,7 @@ def test_reach_sees_a_body_drawn_too_small(sequence):
     undoes, since rectangles overrunning the body are what it tells best.)"""
     import cv2
 
+    from torchtrack.cardboard import prepare_frame
     from torchtrack.tracker import _REACH_FROM, _REACH_FULL, _frame_tensor
 
     frame0 = sequence["frames"][0]
@@ -473,7 +474,7 @@ def test_reach_sees_a_body_drawn_too_small(sequence):
                              borderMode=cv2.BORDER_REPLICATE)
         bins = tracker.histogram.quantize(_frame_tensor(img, torch.device("cpu")))
         with torch.inference_mode():
-            reach[m] = float(tracker._reach(model, bins, None, state.cam, state.rot))
+            reach[m] = float(tracker._reach(model, prepare_frame(bins), state.cam, state.rot))
     assert reach[1.0] < _REACH_FROM - 0.1, reach
     assert min(reach[1.1], reach[1.2]) > _REACH_FULL, reach
 

@@ -568,6 +568,7 @@ class Tracker(nn.Module):
         # The depth map holds float16 values (see _splat_into) stored as float32, so that the
         # per-candidate lookups compare without a conversion (float16 -> float32 is exact).
         maps = replace(maps, depth=maps.depth.float())
+        unoccluded = replace(maps, depth=None)    # bins and foreground: never written in place
 
         uv = state.uv.clone()
         cam = state.cam.clone()
@@ -620,7 +621,7 @@ class Tracker(nn.Module):
                       vel=vel, dz_vel=dz_vel, scores=scores, weak=weak, turn=about.turn,
                       walk=_walked(state.walk, state.cam[0], cam[0]))
         if cfg.depth_reach > 0 and cfg.depth_candidates > 0 and cfg.root_scale_search > 0:
-            reach = self._reach(model, bins, fg, cam, rot)
+            reach = self._reach(model, unoccluded, cam, rot)
             if state.reach is not None:
                 reach = _REACH_KEEP * state.reach + (1 - _REACH_KEEP) * reach
             new = replace(new, reach=reach)
@@ -717,17 +718,15 @@ class Tracker(nn.Module):
         best = int(torch.argmax(match - 0.5 * cfg.w_depth * _bounded(ds2)))
         cam[0] = root_cam[best]
 
-    def _reach(self, model: TrackModel, bins: torch.Tensor, fg: torch.Tensor | None, cam,
-               rot) -> torch.Tensor:
+    def _reach(self, model: TrackModel, maps: FrameMaps, cam, rot) -> torch.Tensor:
         """How much better the shins' and the head's rectangles match ``_REACH_STRETCH`` times
         as long (run on past the ankles and the top of the head) than as placed, the least of
         the three: near 0 or above where the image shows more of all three beyond their ends,
         as when the body is drawn too small (its bones' 2D lengths capped by a depth that lags
         a body coming nearer); around -0.1 where they end as placed. The least, not the sum:
         one of them running on (a shin on a background of its colour, the head on dark hair's
-        clutter) must not move the depth. Scored on this frame's maps without claims or
-        occluders."""
-        maps = prepare_frame(bins, fg=fg)
+        clutter) must not move the depth. Scored on ``maps`` without occluders (this frame's
+        bins and foreground)."""
         rotations, origins = [], []
         for j in _REACH_JOINTS:
             stretch = torch.ones(3, dtype=rot.dtype, device=rot.device)
