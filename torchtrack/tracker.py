@@ -7,8 +7,8 @@ Per frame, parents before children:
 2. The root (pelvis) is found by local search over image translation and scale, scored by its
    own rectangle together with the torso's rectangle carried rigidly at its last pose; then
    its depth once more, with the shoulders, hips, neck and head carried along
-   (``depth_candidates``, see ``Tracker._root_depth``), predicted nearer where last frame's
-   shins and head could run on past their ends (``depth_reach``, ``Tracker._reach``).
+   (``depth_candidates``, see ``Tracker._root_depth``), predicted nearer where the recent
+   frames' shins and head ran on past their ends (``depth_reach``, ``Tracker._reach``).
 3. Every other joint draws candidates around its predicted position, in polar form about its
    already placed parent (direction and foreshortening of the bone); each 2D candidate gets
    both depth roots of eq. 3, IK gives its Euler angles, FK its deformed template, and all of
