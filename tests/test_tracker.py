@@ -420,20 +420,25 @@ def test_leg_limits_rank_the_ankles_candidates(sequence):
     assert (expected[cam[:, 2] > knee_cam[2]] == 0).all()
 
 
+def _zoomed(frame: np.ndarray, centre, m: float) -> np.ndarray:
+    """``frame`` zoomed by ``m`` about the pixel ``centre`` (a body ``1 / m`` as far away)."""
+    import cv2
+
+    return cv2.warpAffine(frame, np.float32([[m, 0, (1 - m) * centre[0]],
+                                             [0, m, (1 - m) * centre[1]]]),
+                          frame.shape[1::-1], flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
 def test_root_depth_follows_a_body_coming_nearer(sequence):
     """The root's depth (``depth_candidates``, ``Tracker._root_depth``): the first frame
     zoomed about the pelvis by 2% more each frame, to 1.12, is the body coming 1 / 1.12 of the
     way nearer; the tracked pelvis's depth follows it to within 3%, and without the depth
     stage it stays put (measured: 0.892 against the truth's 0.893, and 1.006 without)."""
-    import cv2
-
     frame0 = sequence["frames"][0]
     pelvis = sequence["ann"].joints_uv[0]
     zooms = [1 + 0.02 * k for k in range(1, 7)] + [1.12] * 6
-    clip = [frame0] + [cv2.warpAffine(frame0, np.float32([[m, 0, (1 - m) * pelvis[0]],
-                                                          [0, m, (1 - m) * pelvis[1]]]),
-                                      frame0.shape[1::-1], flags=cv2.INTER_LINEAR,
-                                      borderMode=cv2.BORDER_REPLICATE) for m in zooms]
+    clip = [frame0] + [_zoomed(frame0, pelvis, m) for m in zooms]
     seq = dict(sequence, frames=clip)
     ratio = {}
     for n in (0, 48):
@@ -455,8 +460,6 @@ def test_reach_sees_a_body_drawn_too_small(sequence):
     better (measured +0.03 and +0.005), past the level of the full nudge. (Drawn too large,
     zoom 0.8-0.9, it reads -0.04: a partial nudge the wrong way, which the depth search
     undoes, since rectangles overrunning the body are what it tells best.)"""
-    import cv2
-
     from torchtrack.cardboard import prepare_frame
     from torchtrack.tracker import _REACH_FROM, _REACH_FULL, _frame_tensor
 
@@ -468,10 +471,7 @@ def test_reach_sees_a_body_drawn_too_small(sequence):
     model, state = tracker.initialise(frame0, sequence["ann"], focal)
     reach = {}
     for m in (1.0, 1.1, 1.2):
-        img = cv2.warpAffine(frame0, np.float32([[m, 0, (1 - m) * pelvis[0]],
-                                                 [0, m, (1 - m) * pelvis[1]]]),
-                             frame0.shape[1::-1], flags=cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE)
+        img = _zoomed(frame0, pelvis, m)
         bins = tracker.histogram.quantize(_frame_tensor(img, torch.device("cpu")))
         with torch.inference_mode():
             reach[m] = float(tracker._reach(model, prepare_frame(bins), state.cam, state.rot))
