@@ -711,13 +711,15 @@ def test_torso_width_holds_the_distance_of_a_body_seen_side_on(shared, tmp_path_
     creeps away from the camera to fit them; narrowed as the body turns (the default 0.7),
     the distance holds better. Measured over frames 45-149, the mean of seeds 0-2: the
     pelvis's depth 6.8% off the truth's with flat cards, 4.3% narrowed (with the CLI, frames
-    45-199, seeds 0-5: 6.2% and 4.1%, docs/RESULTS.md, eleventh session)."""
+    45-199, seeds 0-5: 6.2% and 4.1%, docs/RESULTS.md, eleventh session). The torso's stiffer
+    foreshortening prior (``w_length_torso: 1.0``, sixteenth session) holds both better:
+    4.0% flat, 3.6% narrowed."""
     clip, narrowed = _walk(shared, tmp_path_factory, turn_candidates=64)
     _, flat = _walk(shared, tmp_path_factory, turn_candidates=64, torso_depth=0.0)
     truth = clip["gt"].joints3d[45:, 0, 2]
     off = {name: np.mean([np.abs(out["joints3d"][45:, 0, 2] / truth - 1).mean() for out in runs])
            for name, runs in (("flat", flat), ("narrowed", narrowed))}
-    assert off["narrowed"] < 0.8 * off["flat"], off
+    assert off["narrowed"] < off["flat"] and off["narrowed"] < 0.04, off
 
 
 @pytest.mark.slow

@@ -966,6 +966,7 @@ class Tracker(nn.Module):
                   * (1 + 0.5 * weak))
         d2 = ((uv_flat - pred_abs) ** 2).sum(-1) / (sig_px ** 2)[:, None, None, None]
         ratio_f = ratio[:, :, None].expand(g, b, 2, n)
+        w_length = cfg.w_length_torso if name in _SIGMA_THETA else cfg.w_length
         l2 = ((ratio_f - r_pred[:, None, None, None])
               / (0.08 + (r_pred - r_prev).abs())[:, None, None, None]) ** 2
         # Depth carries on at its velocity, so a bone swinging through the image plane
@@ -973,7 +974,7 @@ class Tracker(nn.Module):
         dz_pred = state.cam[jt, 2] - state.cam[it, 2] + 0.8 * state.dz_vel[jt]
         z2d = ((dz - dz_pred[:, None, None, None]) / (0.3 * length)[:, None, None, None]) ** 2
         total = (match.view(g, b, 2, n) - cfg.w_motion * _bounded(d2)
-                 - cfg.w_length * _bounded(l2) - cfg.w_depth * _bounded(z2d))
+                 - w_length * _bounded(l2) - cfg.w_depth * _bounded(z2d))
         total = total - 0.3 * (~feasible)[:, :, None, :].to(dt)
         if leg is not None and cfg.w_limits > 0:
             unit = bone / length[:, None, None, None, None]
