@@ -144,6 +144,34 @@ def test_restore_continues_from_written_rows(sequence):
     assert state.frame == 5 and torch.isfinite(state.uv).all()
 
 
+def test_the_torso_and_the_limbs_weigh_their_own_foreshortening_change(sequence):
+    """``w_length`` is the limbs' prior on a bone's 2D foreshortening changing, and
+    ``w_length_torso`` the torso's: on the same draws, a torso joint's candidates lose score
+    with the torso's weight and not with the limbs', an elbow's the other way round."""
+    from torchtrack.cardboard import prepare_frame
+    from torchtrack.skeleton import PARENTS
+
+    frame = sequence["frames"][0]
+    off = TINY.replace(w_length=0.0, w_length_torso=0.0)
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], off)
+    model, state = build_tracker(off).initialise(frame, sequence["ann"], focal)
+    maps = prepare_frame(build_tracker(off).histogram.quantize(torch.from_numpy(frame)))
+
+    def totals(name: str, **weights) -> torch.Tensor:
+        j, i = JOINTS.index(name), PARENTS[JOINTS.index(name)]
+        state.generator.manual_seed(0)
+        return build_tracker(off.replace(**weights))._candidates(
+            model, state, maps, (j,), state.uv[i][None, None], state.cam[i][None, None],
+            state.rot[i][None, None], 64).total
+
+    for name, own, other in (("neck", "w_length_torso", "w_length"),
+                             ("r_elbow", "w_length", "w_length_torso")):
+        base = totals(name)
+        torch.testing.assert_close(totals(name, **{other: 1.0}), base)
+        weighed = totals(name, **{own: 1.0})
+        assert (weighed <= base + 1e-6).all() and (weighed < base - 0.05).any(), name
+
+
 def test_a_hidden_share_scores_hidden_score(sequence):
     """A template's share that a nearer placed part hides gets ``hidden_score``; what is in
     view scores as before. The forearm of the first frame is slid across a frame whose left

@@ -27,7 +27,8 @@ Beyond the paper (weighted or switched in :class:`~torchtrack.config.TrackerConf
 per-pixel colour-layout term next to the histogram, an edge term (``w_edge``: pairs of points
 across each rectangle's long sides, the inner one of the part's colours, the outer one not; a
 template too small for its part lies inside its colour and loses it), foreground weighting,
-bounded motion / foreshortening / depth-velocity / torso-stiffness priors, the legs' joint
+bounded motion / foreshortening (the torso's stiffer than the limbs', ``w_length_torso``) /
+depth-velocity / torso-stiffness priors, the legs' joint
 limits (``w_limits``: of a knee's or an ankle's two depth roots, the one a body can take),
 beam search over limb chains, the root's scale searched per frame and its search widened
 while it matches poorly, both depth roots kept, a fixed low score for the share of a template
