@@ -227,10 +227,12 @@ def test_folded_limbs_come_back(sequence, part):
     match their colours about as well as limbs in place; with a background model that knows
     the scene behind them, the pair's restart puts them back.
 
-    The edge term, the body's turn and the root's second depth search are off here
-    (``w_edge: 0``, ``turn_candidates: 0``, ``depth_candidates: 0``; the defaults are 0.2, 64
-    and 48): the test checks the restart on its own (with the depth search on, the folded
-    arms come back without the restart too, 5.5 px at frame 18; with the turn on,
+    The edge term, the body's turn and the root's second depth search are off here, and the
+    torso's foreshortening prior is the limbs' (``w_edge: 0``, ``turn_candidates: 0``,
+    ``depth_candidates: 0``, ``w_length_torso: 0.6``; the defaults are 0.2, 64, 48 and 1.0):
+    the test checks the restart on its own (with the depth search on, the folded arms come
+    back without the restart too, 5.5 px at frame 18, and so they do with the torso's stiffer
+    prior, 5.1 px; with the turn on,
     the legs never folded are 15.1 px off at frame 18 instead of 5.2: a crouch looks like
     hips turned, see docs/RESULTS.md, seventh session). With the edge term on, arms folded
     on this short clip come back without the restart (5.6 px at frame 18) and with it stay 23
@@ -255,7 +257,8 @@ def test_folded_limbs_come_back(sequence, part):
     for restart, fold in ((threshold, False), (threshold, True), (0.0, True)):
         settings = {"leg_restart": 0.0, "arm_restart": 0.0, setting: restart}
         tracker = build_tracker(RECOVERY.replace(w_edge=0.0, turn_candidates=0,
-                                                 depth_candidates=0, **settings))
+                                                 depth_candidates=0, w_length_torso=0.6,
+                                                 **settings))
         model, state = tracker.initialise(frames[0], sequence["ann"], focal)
         for frame in frames[1:10]:
             state = tracker.step(model, state, frame)
