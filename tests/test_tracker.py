@@ -154,8 +154,9 @@ def test_the_torso_and_the_limbs_weigh_their_own_foreshortening_change(sequence)
     frame = sequence["frames"][0]
     off = TINY.replace(w_length=0.0, w_length_torso=0.0)
     focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], off)
-    model, state = build_tracker(off).initialise(frame, sequence["ann"], focal)
-    maps = prepare_frame(build_tracker(off).histogram.quantize(torch.from_numpy(frame)))
+    tracker = build_tracker(off)
+    model, state = tracker.initialise(frame, sequence["ann"], focal)
+    maps = prepare_frame(tracker.histogram.quantize(torch.from_numpy(frame)))
 
     def totals(name: str, **weights) -> torch.Tensor:
         j, i = JOINTS.index(name), PARENTS[JOINTS.index(name)]
