@@ -144,38 +144,6 @@ def test_restore_continues_from_written_rows(sequence):
     assert state.frame == 5 and torch.isfinite(state.uv).all()
 
 
-def test_shoulders_and_hips_turned_past_90_degrees_keep_the_limbs_below_upright():
-    """A shoulder or a hip turned about the body's vertical by ``h`` is the rotation ``Ry(h)``
-    (closed form), whatever ``h``: past 90 degrees the no-twist IK's branch is a half turn
-    about the camera's axis instead, the limb below hanging upside down. ``_upright`` gives the
-    same bone on the branch that is ``Ry(h)``; a segment along ``y`` (an elbow) passes
-    through."""
-    from torchtrack.skeleton import REST_AXIS, REST_SIGN, euler_to_matrix, segment_ik
-    from torchtrack.tracker import _upright
-
-    h = torch.deg2rad(torch.tensor([-175.0, -120, -95, -60, 0, 30, 85, 95, 135, 179],
-                                   dtype=torch.float64))
-    zero = torch.zeros_like(h)
-    turn = euler_to_matrix(torch.stack([zero, h, zero], -1))              # Ry(h)
-    for name in ("r_shoulder", "l_shoulder", "r_hip", "l_hip"):
-        s = JOINTS.index(name) - 1
-        rest = torch.zeros(3, dtype=torch.float64)
-        rest[REST_AXIS[s]] = 0.2 * REST_SIGN[s]
-        bone = turn @ rest
-        plain = segment_ik(bone, REST_AXIS[s], REST_SIGN[s])
-        assert (plain[1][:, 1, 1] < 0).any()                            # upside down somewhere
-        ang, r_local = _upright(*plain, REST_AXIS[s])
-        torch.testing.assert_close(r_local, turn, atol=1e-9, rtol=0)
-        torch.testing.assert_close(r_local @ rest, bone, atol=1e-9, rtol=0)
-        torch.testing.assert_close(euler_to_matrix(ang), r_local, atol=1e-12, rtol=0)
-        assert (ang[:, 0].abs() <= math.pi / 2).all(), name
-    elbow = JOINTS.index("r_elbow") - 1
-    bone = torch.tensor([[0.1, -0.2, 0.05]], dtype=torch.float64)
-    plain = segment_ik(bone, REST_AXIS[elbow], REST_SIGN[elbow])
-    kept = _upright(*plain, REST_AXIS[elbow])
-    assert kept[0] is plain[0] and kept[1] is plain[1]
-
-
 def test_the_torso_and_the_limbs_weigh_their_own_foreshortening_change(sequence):
     """``w_length`` is the limbs' prior on a bone's 2D foreshortening changing, and
     ``w_length_torso`` the torso's: on the same draws, a torso joint's candidates lose score

@@ -63,7 +63,7 @@ from .config import TrackerConfig
 from .errors import UserError
 from .histogram import HistogramBhattacharyya
 from .skeleton import (JOINT_INDEX, JOINTS, LEVEL_ORDER, LEVEL_SIZES, PARENTS, REST_AXIS,
-                       REST_SIGN, S, SkeletonFK, bone_lengths_from_annotation, euler_to_matrix,
+                       REST_SIGN, S, SkeletonFK, bone_lengths_from_annotation,
                        inverse_kinematics, segment_ik)
 
 J = len(JOINTS)
@@ -833,7 +833,7 @@ class Tracker(nn.Module):
         grp = _group(model, pair)
         offset = (state.cam[list(pair)] - state.cam[p]) @ state.rot[p]          # (2, 3) R^T x
         bone = (turn_y @ offset[None, :, :, None])[..., 0]                        # (n, 2, 3)
-        ang, r_local = _upright(*segment_ik(bone, grp.axis, grp.sign.view(1, 2)), grp.axis)
+        ang, r_local = segment_ik(bone, grp.axis, grp.sign.view(1, 2))
         return cam[p] + bone @ rot[p].T, rot[p] @ r_local, ang
 
     def _score(self, model: TrackModel, maps: FrameMaps, rect: int | TemplateGroup,
@@ -952,7 +952,7 @@ class Tracker(nn.Module):
                        / torch.linalg.vector_norm(bone, dim=-1, keepdim=True).clamp_min(1e-9))
         cam_j = p_cam + bone
         bone_par = torch.einsum("gbji,gbrnj->gbrni", parent_rot, bone)       # R^T bone
-        ang, r_local = _upright(*segment_ik(bone_par, grp.axis, grp.sign), grp.axis)
+        ang, r_local = segment_ik(bone_par, grp.axis, grp.sign)
         r_glob = parent_rot[:, :, None, None] @ r_local                       # (G,B,2,n,3,3)
 
         m = g * b * 2 * n
@@ -1284,32 +1284,6 @@ class Tracker(nn.Module):
                 cam.detach().cpu().double().numpy(),
                 torch.rad2deg(angles).detach().cpu().double().numpy(),
                 state.scores.clamp(0, 1).detach().cpu().double().numpy())
-
-
-def _upright(ang: torch.Tensor, r_local: torch.Tensor, axis: int
-             ) -> tuple[torch.Tensor, torch.Tensor]:
-    """A shoulder's or a hip's rotation on the Euler branch that keeps the limbs below it
-    upright.
-
-    For a segment along ``x`` (shoulders, hips) :func:`~torchtrack.skeleton.segment_ik` gives
-    ``(a, b, 0)`` with ``b`` within 90 degrees, so once the body turns past 90 degrees about
-    its vertical (the bone pointing to the other side) ``a`` jumps to 180 degrees: a half turn
-    about the camera's axis, the arm or leg below hanging from an upside-down frame. The same
-    bone is reached by ``(a -+ 180, +-180 - b, 0)``, the turn about the vertical it is; that
-    branch is taken wherever ``|a| > 90`` degrees (a shoulder does not shrug that far).
-    ``ang (*, 3)``, ``r_local (*, 3, 3)``; segments along ``y`` are returned as they are.
-    """
-    if axis != 0:
-        return ang, r_local
-    a, b = ang[..., 0], ang[..., 1]
-    over = torch.cos(a) < 0
-    if not bool(over.any()):
-        return ang, r_local
-    half = torch.full_like(a, math.pi)
-    a = torch.where(over, a - torch.where(a > 0, half, -half), a)
-    b = torch.where(over, torch.where(b >= 0, half, -half) - b, b)
-    ang = torch.stack([a, b, ang[..., 2]], -1)
-    return ang, euler_to_matrix(ang)
 
 
 def _torso_width(heading: torch.Tensor, depth_ratio: float) -> torch.Tensor:
