@@ -452,6 +452,63 @@ def test_leg_limits_rank_the_ankles_candidates(sequence):
     assert (expected[cam[:, 2] > knee_cam[2]] == 0).all()
 
 
+def test_gait_prior_ranks_a_walkers_ankles_against_the_other_leg(sequence):
+    """``w_gait`` (``_walking``, ``_gait_phase``, ``_gait_penalty``): a body walking to the
+    image's left whose left ankle was ahead of its hip by ``a`` leg lengths last frame; the
+    right ankle's candidates, drawn alike with the prior on and off, differ in total by exactly
+    ``w_gait * min(1, max(0, b a) / _GAIT_FULL)``, ``b`` each candidate's lead (its camera
+    offset from the right hip along -x, over the leg's length): a right foot ahead of the hip
+    with the left one ahead too pays, behind it pays nothing. Walking too slowly, or before any
+    motion, nothing pays."""
+    from dataclasses import replace as dc_replace
+
+    from torchtrack.cardboard import prepare_frame
+    from torchtrack.tracker import _FACING_FAST, _FACING_SLOW, _GAIT_FULL, _IDX, _walking
+
+    frame = sequence["frames"][0]
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], RECOVERY)
+    height, width = frame.shape[:2]
+    hip, knee, ankle = (_IDX[f"r_{n}"] for n in ("hip", "knee", "ankle"))
+    l_hip, l_ankle = _IDX["l_hip"], _IDX["l_ankle"]
+    placed, walkers = {}, {}
+    for w in (0.0, 0.4):
+        tracker = build_tracker(RECOVERY.replace(w_gait=w, w_limits=0.0))
+        model, state = tracker.initialise(frame, sequence["ann"], focal)
+        leg_m = float(model.bone_lengths[[knee - 1, ankle - 1]].sum())
+        spine_m = float(model.bone_lengths[_IDX["spine"] - 1])
+        cam = state.cam.clone()
+        cam[l_ankle, 0] = cam[l_hip, 0] - 0.25 * leg_m          # the left foot a = 0.25 ahead
+        walker = dc_replace(state, cam=cam,
+                            walk=torch.tensor([-2 * _FACING_FAST * spine_m, 0.0]))
+        maps = prepare_frame(tracker.histogram.quantize(torch.from_numpy(frame)),
+                             depth_buffer=torch.full((height, width), math.inf))
+        weight, way = _walking(model, walker)
+        assert float(weight) == 1.0
+        torch.testing.assert_close(way, torch.tensor([-1.0, 0.0]))
+        gait = (cam[hip].view(1, 1, 3), torch.tensor([0.25]), way, weight) if w > 0 else None
+        placed[w] = tracker._candidates(model, walker, maps, (ankle,),
+                                        state.uv[knee].view(1, 1, 2), cam[knee].view(1, 1, 3),
+                                        state.rot[knee].view(1, 1, 3, 3), 96, gait=gait)
+        walkers[w] = (model, walker)
+    off, on = placed[0.0], placed[0.4]
+    torch.testing.assert_close(on.cam, off.cam)            # the same candidates
+    lead = (-(off.cam[:, 0] - cam[hip, 0]) / leg_m).double()
+    expected = 0.4 * (lead * 0.25 / _GAIT_FULL).clamp(0, 1)
+    np.testing.assert_allclose((off.total - on.total).double().numpy(), expected.numpy(),
+                               atol=1e-5)
+    assert (expected[lead > 0.01] > 0).all() and (expected[lead < 0] == 0).all()
+    assert (lead > 0.01).any() and (lead < 0).any()
+    # The phase is the other leg's, read from the state: for the right leg, the left one's.
+    from torchtrack.tracker import _LEGS, _gait_phase
+    model, walker = walkers[0.4]
+    phase = _gait_phase(model, walker, _LEGS, way)
+    torch.testing.assert_close(phase[0], torch.tensor(0.25), atol=1e-5, rtol=0)
+    # Slower than _FACING_SLOW spine lengths a frame, or before any motion: no walking.
+    slow = dc_replace(walker, walk=torch.tensor([-0.9 * _FACING_SLOW * spine_m, 0.0]))
+    assert float(_walking(model, slow)[0]) == 0.0
+    assert _walking(model, dc_replace(walker, walk=None)) is None
+
+
 def _zoomed(frame: np.ndarray, centre, m: float) -> np.ndarray:
     """``frame`` zoomed by ``m`` about the pixel ``centre`` (a body ``1 / m`` as far away)."""
     import cv2

@@ -36,7 +36,9 @@ that cannot be seen (``hidden_score``: a limb behind the body is not forced out)
 self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair leaves the
 foreground it can reach unexplained, it is placed again from the annotated pose, see
 ``Tracker._restart``), and the body's turn about its vertical axis (``turn_candidates``:
-shoulders and hips turned together before the limbs are searched, see ``Tracker._turn``); the
+shoulders and hips turned together before the limbs are searched, see ``Tracker._turn``), a
+gait prior while the body walks (``w_gait``: the two legs, and the two arms, swing against
+each other, see :func:`_gait_penalty`); the
 written 3D pose reads each bone's foreshortening ``foreshortening_bias`` nearer 1
 (:func:`_unleaned`).
 
@@ -105,12 +107,17 @@ _HIP_EXTENSION = 0.4    # a thigh's largest backward component (of a unit vector
 _LIMIT_SOFT = 0.15      # how far past a joint limit its penalty reaches 0.39 of w_limits
 _TURN_PAIRS = ((_IDX["r_shoulder"], _IDX["l_shoulder"]), (_IDX["r_hip"], _IDX["l_hip"]))
 _BELOW = {chain[0]: chain[1:] for chain in _ARMS + _LEGS}   # the joints below a shoulder / hip
+# The segments from a shoulder (hip) down to each elbow and wrist (knee and ankle).
+_LIMB_SEGS = {j: [i - 1 for i in chain[1:k + 1]] for chain in _ARMS + _LEGS
+              for k, j in enumerate(chain) if k > 0}
+_OTHER = {_ARMS[0]: _ARMS[1], _ARMS[1]: _ARMS[0], _LEGS[0]: _LEGS[1], _LEGS[1]: _LEGS[0]}
 _TURN_SIGMA = 0.06      # the spread of the body's turn between frames about its last turn (rad)
 _TURN_KEEP = 0.8        # the share of this frame's turn predicted for the next
 _TURN_WIDE = 0.6        # the body's largest turn per frame searched (radians, about 34 deg)
 _FACING_SLOW = 0.05     # the pelvis's sustained speed (spine lengths per frame) below which
 _FACING_FAST = 0.09     # the facing prior is off, and from which it is whole (walking: 0.12)
 _WALK_KEEP = 0.95       # the share of the pelvis's sustained motion kept from frame to frame
+_GAIT_FULL = 0.02       # arm ahead times leg ahead (arm and leg lengths) of a whole gait penalty
 _TORSO_CARDS = (_IDX["spine"], _IDX["neck"])   # the abdomen's and the chest's rectangles
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
@@ -861,6 +868,7 @@ class Tracker(nn.Module):
                     around: tuple[torch.Tensor, torch.Tensor] | None = None,
                     spread: float = 0.3,
                     leg: tuple[torch.Tensor, torch.Tensor | None] | None = None,
+                    gait: tuple[torch.Tensor, ...] | None = None,
                     coarse: bool = False) -> _Placed:
         """Draw, lift (both depth roots), pose (IK) and score candidates of ``G`` joints at once.
 
@@ -877,6 +885,10 @@ class Tracker(nn.Module):
             leg: for a knee or an ankle, ``(forward, thigh)`` of each parent hypothesis,
                 ``(G, B, 3)`` unit vectors (``thigh`` None for a knee): the joint limits of
                 :func:`_leg_limit` then apply.
+            gait: below a shoulder or a hip while the body walks, ``(top, phase, way,
+                weight)``: each parent hypothesis's shoulder or hip ``(G, B, 3)``, the other
+                limb's phase ``(G,)`` (:func:`_gait_phase`), the way the body walks ``(2,)``
+                and how surely ``()`` (:func:`_walking`): the gait prior then applies.
             coarse: a coarse pass: scored on the ``coarse_pixels`` templates where set.
 
         Returns:
@@ -980,6 +992,12 @@ class Tracker(nn.Module):
         if leg is not None and cfg.w_limits > 0:
             unit = bone / length[:, None, None, None, None]
             total = total - cfg.w_limits * _leg_limit(unit, *leg)
+        if gait is not None:
+            top, phase, way, weight = gait
+            limb = torch.stack([model.bone_lengths[_LIMB_SEGS[j]].sum() for j in joints])
+            ahead = ((cam_j - top[:, :, None, None, :])[..., [0, 2]] * way).sum(-1)
+            ahead = ahead / limb[col + (None,)]
+            total = total - cfg.w_gait * weight * _gait_penalty(ahead, phase[col + (None,)])
         if name in _STIFF:
             da = ((ang - state.angles[segs][:, None, None, None]) / 0.12) ** 2
             total = total - 0.1 * cfg.torso_stiffness * _bounded(da.sum(-1))
@@ -1019,22 +1037,30 @@ class Tracker(nn.Module):
                       zeros, zeros, zeros, zeros)
         acc = uv.new_zeros(g, 1)                    # (G, B) summed score of each hypothesis
         offsets = torch.arange(g, device=uv.device)[:, None]
-        # Legs: the joint limits need each hypothesis's hip (for the body's forward direction).
+        # Legs: the joint limits need each hypothesis's hip (for the body's forward direction);
+        # while the body walks, the gait prior each hypothesis's hip or shoulder.
         legs = chains[0] in _LEGS
         if legs:
             side = uv.new_tensor([1.0 if chain == _LEGS[1] else -1.0 for chain in chains])
             body = (cam[0], cam[_IDX["spine"]])
-        hip_cam = None                              # (G, B, 3) the hip of each hypothesis
+        walking = _walking(model, state) if cfg.w_gait > 0 else None
+        if walking is not None:
+            weight, way = walking
+            phase = _gait_phase(model, state, chains, way)
+        hip_cam = None                              # (G, B, 3) the hip (shoulder) of each
+        #                                             hypothesis
         levels, tops, backs = [], [], []
         for depth, joints in enumerate(zip(*chains)):
             b = acc.shape[1]
             n_coarse = self._counts(JOINTS[joints[0]])[0]
-            leg = None
+            leg = gait = None
             if legs and depth > 0:
                 leg = _leg_context(hip_cam, hyp.cam.view(g, b, 3), depth, side, *body)
+            if walking is not None and depth > 0:
+                gait = (hip_cam, phase, way, weight)
             placed = self._candidates(model, state, maps, joints, hyp.uv.view(g, b, 2),
                                       hyp.cam.view(g, b, 3), hyp.rot.view(g, b, 3, 3),
-                                      max(8, n_coarse // b), leg=leg, coarse=True)
+                                      max(8, n_coarse // b), leg=leg, gait=gait, coarse=True)
             per = placed.total.shape[0] // (g * b)
             total = acc.repeat_interleave(per, 1) + placed.total.view(g, b * per)  # (G, B per)
             keep = 1 if depth == len(chains[0]) - 1 else min(cfg.beam, total.shape[1])
@@ -1044,7 +1070,7 @@ class Tracker(nn.Module):
             tops.append(flat)
             backs.append(top // per)                # each kept one's parent hypothesis
             hyp, acc = placed.pick(flat.reshape(-1)), total.gather(1, top)
-            if legs:
+            if legs or walking is not None:
                 hip_cam = (hyp.cam.view(g, -1, 3) if depth == 0 else
                            hip_cam.gather(1, backs[-1][..., None].expand(-1, -1, 3)))
         # Back-track the best path of each chain from the single survivor of its last level.
@@ -1062,14 +1088,16 @@ class Tracker(nn.Module):
                 around = (torch.atan2(d[:, 1], d[:, 0])[:, None], best.ratio[:, None])
             else:
                 around = (best.theta[:, None], best.ratio[:, None])
-            leg = None
+            leg = gait = None
+            roots = cam[[chain[0] for chain in chains]][:, None]   # (G, 1, 3) hips, shoulders
             if legs and depth > 0:
-                hips = cam[[chain[0] for chain in chains]][:, None]
-                leg = _leg_context(hips, cam[par][:, None], depth, side, *body)
+                leg = _leg_context(roots, cam[par][:, None], depth, side, *body)
+            if walking is not None and depth > 0:
+                gait = (roots, phase, way, weight)
             fine = self._candidates(model, state, maps, joints, uv[par][:, None],
                                     cam[par][:, None], rot[par][:, None],
                                     self._counts(JOINTS[joints[0]])[1],
-                                    around=around, leg=leg)
+                                    around=around, leg=leg, gait=gait)
             totals = fine.total.view(g, -1)
             pick = torch.argmax(totals, 1)
             best_total = totals.gather(1, pick[:, None])[:, 0]
@@ -1341,13 +1369,46 @@ def _facing(model: TrackModel, state: TrackState, heading: torch.Tensor) -> torc
     (swaying, a kick's weight shifting, turning on the spot), all of it from ``_FACING_FAST``
     (walking: about 0.12). A turn and its mirror image (the same heading's other sign) look
     alike; a body walking away to one side tells them apart."""
-    if state.walk is None:
+    walking = _walking(model, state)
+    if walking is None:
         return torch.zeros_like(heading)
-    move_x, move_z = state.walk
-    speed = torch.sqrt(move_x ** 2 + move_z ** 2) / model.bone_lengths[_IDX["spine"] - 1]
-    weight = ((speed - _FACING_SLOW) / (_FACING_FAST - _FACING_SLOW)).clamp(0, 1)
-    walks = torch.atan2(-move_x, -move_z)
+    weight, way = walking
+    walks = torch.atan2(-way[0], -way[1])
     return weight * 0.5 * (1 - torch.cos(heading - walks))
+
+
+def _walking(model: TrackModel, state: TrackState
+             ) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """How surely the body walks, ``()`` in ``[0, 1]`` (0 below ``_FACING_SLOW`` spine lengths
+    a frame of the pelvis's sustained motion, 1 from ``_FACING_FAST``), and the way it goes, a
+    unit ``(x, z)`` in the camera's xz plane; None before the pelvis has moved."""
+    if state.walk is None:
+        return None
+    norm = torch.linalg.vector_norm(state.walk)
+    speed = norm / model.bone_lengths[_IDX["spine"] - 1]
+    weight = ((speed - _FACING_SLOW) / (_FACING_FAST - _FACING_SLOW)).clamp(0, 1)
+    return weight, state.walk / norm.clamp_min(1e-9)
+
+
+def _gait_phase(model: TrackModel, state: TrackState, chains: tuple[tuple[int, ...], ...],
+                way: torch.Tensor) -> torch.Tensor:
+    """``(G,)`` how far the other limb of each chain's pair (the left arm for the right arm)
+    reached ahead of its shoulder or hip along the way the body walks last frame, in limb
+    lengths."""
+    others = [_OTHER[chain] for chain in chains]
+    ahead = ((state.cam[[o[-1] for o in others]] - state.cam[[o[0] for o in others]])
+             [:, [0, 2]] * way).sum(-1)
+    return ahead / torch.stack([model.bone_lengths[_LIMB_SEGS[o[-1]]].sum() for o in others])
+
+
+def _gait_penalty(ahead: torch.Tensor, phase: torch.Tensor) -> torch.Tensor:
+    """The gait prior's penalty in ``[0, 1]``: a limb's joint ``ahead`` of its shoulder or hip
+    (in limb lengths) while the other limb of its pair was ahead by ``phase``, or both behind.
+    Walking, the two legs swing against each other, and so do the arms (in the suite's walk
+    and walk_turn the legs in every frame, the arms in 98% and 91%); nothing where either is
+    near the body's vertical (the limbs passing each other), all of it once the product
+    reaches ``_GAIT_FULL``."""
+    return (ahead * phase / _GAIT_FULL).clamp(0, 1)
 
 
 def _walked(walk: torch.Tensor | None, before: torch.Tensor, after: torch.Tensor
