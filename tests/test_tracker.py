@@ -482,8 +482,9 @@ def test_gait_prior_ranks_a_walkers_ankles_against_the_other_leg(sequence):
                             walk=torch.tensor([-2 * _FACING_FAST * spine_m, 0.0]))
         maps = prepare_frame(tracker.histogram.quantize(torch.from_numpy(frame)),
                              depth_buffer=torch.full((height, width), math.inf))
-        weight, way = _walking(model, walker)
+        weight, move = _walking(model, walker)
         assert float(weight) == 1.0
+        way = move / move.norm()
         torch.testing.assert_close(way, torch.tensor([-1.0, 0.0]))
         gait = (cam[hip].view(1, 1, 3), torch.tensor([0.25]), way, weight) if w > 0 else None
         placed[w] = tracker._candidates(model, walker, maps, (ankle,),

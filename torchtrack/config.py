@@ -50,7 +50,7 @@ class TrackerConfig:
     foreshortening_bias: float = 0.05  # the written 3D pose reads each bone's 2D foreshortening this much nearer 1 (ends found a few px off make bones look shorter; 0: off)
     w_limits: float = 0.3           # joint limits of the legs: a knee bends one way, a thigh swings back only so far (0: off)
     w_facing: float = 1.0           # facing prior of the body's turn: a body that keeps walking faces the way it goes (0: off)
-    w_gait: float = 0.15            # gait prior of the limbs: while walking, the two legs swing against each other, and so do the arms (0: off)
+    w_gait: float = 0.0             # gait prior of the limbs: while walking, the two legs swing against each other, and so do the arms (0: off)
     torso_stiffness: float = 4.0    # how strongly neck / shoulders / hips keep their torso pose
     leg_restart: float = 0.35       # unexplained share of the foreground below the pelvis that makes the legs be tried again from the annotated pose (0: never)
     arm_restart: float = 0.2        # the same for the arms, in the box they can reach beside the torso, searched wider about the rest pose (0: never)

@@ -37,8 +37,8 @@ self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair leav
 foreground it can reach unexplained, it is placed again from the annotated pose, see
 ``Tracker._restart``), and the body's turn about its vertical axis (``turn_candidates``:
 shoulders and hips turned together before the limbs are searched, see ``Tracker._turn``), a
-gait prior while the body walks (``w_gait``: the two legs, and the two arms, swing against
-each other, see :func:`_gait_penalty`); the
+gait prior while the body walks (``w_gait``, off by default: the two legs, and the two arms,
+swing against each other, see :func:`_gait_penalty`); the
 written 3D pose reads each bone's foreshortening ``foreshortening_bias`` nearer 1
 (:func:`_unleaned`).
 
@@ -1045,7 +1045,8 @@ class Tracker(nn.Module):
             body = (cam[0], cam[_IDX["spine"]])
         walking = _walking(model, state) if cfg.w_gait > 0 else None
         if walking is not None:
-            weight, way = walking
+            weight, move = walking
+            way = move / torch.linalg.vector_norm(move).clamp_min(1e-9)   # unit (x, z)
             phase = _gait_phase(model, state, chains, way)
         hip_cam = None                              # (G, B, 3) the hip (shoulder) of each
         #                                             hypothesis
@@ -1372,22 +1373,23 @@ def _facing(model: TrackModel, state: TrackState, heading: torch.Tensor) -> torc
     walking = _walking(model, state)
     if walking is None:
         return torch.zeros_like(heading)
-    weight, way = walking
-    walks = torch.atan2(-way[0], -way[1])
+    weight, (move_x, move_z) = walking
+    walks = torch.atan2(-move_x, -move_z)
     return weight * 0.5 * (1 - torch.cos(heading - walks))
 
 
 def _walking(model: TrackModel, state: TrackState
              ) -> tuple[torch.Tensor, torch.Tensor] | None:
     """How surely the body walks, ``()`` in ``[0, 1]`` (0 below ``_FACING_SLOW`` spine lengths
-    a frame of the pelvis's sustained motion, 1 from ``_FACING_FAST``), and the way it goes, a
-    unit ``(x, z)`` in the camera's xz plane; None before the pelvis has moved."""
+    a frame of the pelvis's sustained motion, 1 from ``_FACING_FAST``), and that motion, ``(x,
+    z)`` in the camera's xz plane (:attr:`TrackState.walk`); None before the pelvis has
+    moved."""
     if state.walk is None:
         return None
-    norm = torch.linalg.vector_norm(state.walk)
-    speed = norm / model.bone_lengths[_IDX["spine"] - 1]
+    move_x, move_z = state.walk
+    speed = torch.sqrt(move_x ** 2 + move_z ** 2) / model.bone_lengths[_IDX["spine"] - 1]
     weight = ((speed - _FACING_SLOW) / (_FACING_FAST - _FACING_SLOW)).clamp(0, 1)
-    return weight, state.walk / norm.clamp_min(1e-9)
+    return weight, state.walk
 
 
 def _gait_phase(model: TrackModel, state: TrackState, chains: tuple[tuple[int, ...], ...],
