@@ -169,6 +169,21 @@ def test_run_suite_both_runs_2d_when_3d_is_missing(tmp_path, capsys, monkeypatch
     assert row["3d"]["status"] == "failed" and row["2d"]["status"] == "ok"
 
 
+def test_compare_configs_paired_difference_closed_form():
+    """``paired``: per-seed differences averaged over the sequences, their mean and its
+    standard error (``std(ddof=1) / sqrt(seeds)``), and the runs where the new setting is
+    lower, against numbers worked by hand."""
+    ref = np.array([[10.0, 12.0, 11.0], [5.0, 6.0, 7.0]])          # 2 sequences, 3 seeds
+    new = np.array([[9.0, 12.5, 10.0], [5.0, 5.0, 8.0]])
+    mean, se, better, runs = compare_configs.paired(ref, new)
+    # differences: [[-1, 0.5, -1], [0, -1, 1]]; per seed (over sequences): -0.5, -0.25, 0
+    assert mean == pytest.approx(-0.25)
+    assert se == pytest.approx(np.std([-0.5, -0.25, 0.0], ddof=1) / np.sqrt(3))
+    assert (better, runs) == (3, 6)
+    one = compare_configs.paired(ref[:, :1], new[:, :1])
+    assert one[0] == pytest.approx(-0.5) and np.isnan(one[1]) and one[2:] == (1, 2)
+
+
 def test_compare_configs_bad_input_exits_2(tmp_path, capsys):
     assert compare_configs.main([str(tmp_path / "nope"), "--configs", "-"]) == 2
     assert "suite folder not found" in capsys.readouterr().err

@@ -7,11 +7,15 @@
 Runs ``tools/track.py`` for every (setting, seed, sequence), scores each run against the
 ground truth, and prints per sequence the mean 2D error over seeds with its spread, then
 the mean over sequences and, for every setting after the first, the paired difference to
-the first (negative: better) with the number of sequences where it is better. A config
-``-`` stands for the defaults. Runs already in ``--out`` are reused (delete them to rerun).
+the first (negative: better) with the number of sequences where it is better, then per
+sequence and over all the paired difference's standard error over seeds and the number of
+runs (sequence and seed) where it is better. A config ``-`` stands for the defaults. Runs
+already in ``--out`` are reused (delete them to rerun).
 
 Why: one run's mean error varies by one to several pixels with the seed alone on these
-clips, as much as most changes to the tracker are worth.
+clips, as much as most changes to the tracker are worth. A difference within about two
+standard errors is noise: on the suite's walk, 24 seeds of one change went -0.39 px over
+seeds 0-11 and +0.01 over seeds 12-23.
 """
 from __future__ import annotations
 
@@ -79,6 +83,18 @@ def run_one(suite: Path, seq: str, config: str, seed: int, end: int | None, out:
     return evaluate(gt, read_prediction(out), start=1, end=end).err2d_mean_px
 
 
+def paired(ref: np.ndarray, new: np.ndarray) -> tuple[float, float, int, int]:
+    """The paired difference of two ``(sequences, seeds)`` tables of mean errors: ``(mean,
+    standard error, runs where new is lower, runs)``. The standard error is that of the mean
+    over seeds of each seed's difference averaged over the sequences (seeds are the independent
+    draws; nan with one seed)."""
+    diff = np.asarray(new, float) - np.asarray(ref, float)
+    per_seed = diff.mean(0)
+    se = (float(per_seed.std(ddof=1) / np.sqrt(per_seed.size)) if per_seed.size > 1
+          else float("nan"))
+    return float(diff.mean()), se, int((diff < 0).sum()), int(diff.size)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
@@ -119,6 +135,16 @@ def main(argv=None) -> int:
         diff = table[c].mean(1) - ref
         print(f"{Path(c).stem}: {diff.mean():+.2f} px against {args.configs[0]} on average, "
               f"better on {int((diff < 0).sum())} of {len(names)} sequences")
+    if len(args.seeds) > 1:
+        print("paired difference to the first, mean +- standard error over seeds "
+              "(runs better / runs)")
+        for c in args.configs[1:]:
+            cells = []
+            for i, n in enumerate(names + ["all"]):
+                rows = slice(None) if n == "all" else slice(i, i + 1)
+                m, se, better, runs = paired(table[args.configs[0]][rows], table[c][rows])
+                cells.append(f"{n} {m:+.2f} +- {se:.2f} ({better}/{runs})")
+            print(f"  {Path(c).stem}: " + ", ".join(cells))
     return 0
 
 
