@@ -361,6 +361,25 @@ def test_resume_after_a_shorter_run_writes_nothing_twice(clip, reference, tmp_pa
     assert _rows(out) == after
 
 
+def test_ensemble_resumes_without_writing_twice(clip, tmp_path):
+    """``--ensemble 2``: every member is restored from the combined rows; the rows already
+    written stay as they were, the rest follow once each, and track.json records the
+    setting and both members' restarts."""
+    out = tmp_path / "out"
+    assert track(clip, out, "--ensemble", "2", "--end", "6", "--no-visuals") == 0
+    first = _rows(out)
+    assert track(clip, out, "--ensemble", "2", "--resume", "--no-visuals") == 0
+    _assert_unique_contiguous(out, FRAMES)
+    after = _rows(out)
+    for name in FILES:
+        assert after[name][:7] == first[name]
+    meta = json.loads((out / "track.json").read_text())
+    assert meta["config"]["ensemble"] == 2 and meta["resumed_from"] == 6
+    assert meta["status"] == "complete" and set(meta["restarts"]) == {"arms", "legs"}
+    res = read_results(out)
+    assert np.isfinite(res.joints2d).all() and np.isfinite(res.angles_deg).all()
+
+
 def test_ctrl_c_keeps_rows_and_resume_continues(clip, tmp_path, capsys, monkeypatch):
     out = tmp_path / "out"
     frames = VideoReader.frames

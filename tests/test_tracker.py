@@ -510,6 +510,39 @@ def test_gait_prior_ranks_a_walkers_ankles_against_the_other_leg(sequence):
     assert _walking(model, dc_replace(walker, walk=None)) is None
 
 
+def test_ensemble_writes_the_members_median(sequence):
+    """``ensemble: 3`` (``EnsembleTracker``): its members are the tracker with seeds 0, 1, 2,
+    each exactly as it runs alone; each written row is their median joint by joint in 2D and
+    in scores, its angles the inverse kinematics of their median 3D joints, its 3D joints those
+    angles' forward kinematics with the model's bone lengths, within a few centimetres of
+    the median."""
+    from torchtrack.ensemble import EnsembleTracker
+    from torchtrack.skeleton import SkeletonFK, inverse_kinematics
+
+    frames = 8
+    alone = [run(TINY.replace(seed=s), sequence, frames) for s in range(3)]
+    together = run(TINY.replace(ensemble=3), sequence, frames)
+    assert isinstance(build_tracker(TINY.replace(ensemble=3)), EnsembleTracker)
+    assert together["state"].frame == frames - 1
+    assert [m.frame for m in together["state"].members] == [frames - 1] * 3
+    np.testing.assert_array_equal(together["joints2d"],
+                                  np.median([a["joints2d"] for a in alone], 0))
+    np.testing.assert_array_equal(together["scores"], np.median([a["scores"] for a in alone], 0))
+    assert not np.array_equal(alone[0]["joints2d"], alone[1]["joints2d"])   # they do differ
+    median3d = np.median([a["joints3d"] for a in alone], 0)
+    j3 = torch.as_tensor(together["joints3d"])
+    angles = torch.as_tensor(together["angles"])
+    torch.testing.assert_close(torch.rad2deg(inverse_kinematics(torch.as_tensor(median3d))),
+                               angles, atol=1e-3, rtol=0)
+    model, _ = build_tracker(TINY).initialise(sequence["frames"][0], sequence["ann"],
+                                              focal_from_annotation(sequence["ann"],
+                                                                    sequence["size"], TINY)[0])
+    fk = SkeletonFK()(torch.deg2rad(angles), model.bone_lengths.double(), j3[:, 0])
+    torch.testing.assert_close(fk.joints, j3, atol=1e-6, rtol=0)
+    assert np.abs(together["joints3d"] - median3d).max() < 0.1
+    np.testing.assert_allclose(together["joints3d"][:, 0], median3d[:, 0], atol=1e-9)
+
+
 def _zoomed(frame: np.ndarray, centre, m: float) -> np.ndarray:
     """``frame`` zoomed by ``m`` about the pixel ``centre`` (a body ``1 / m`` as far away)."""
     import cv2

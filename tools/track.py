@@ -54,6 +54,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "stay empty, the first and last frames are kept. 0 or 1: off (default 5, "
                         "from the config)")
     p.add_argument("--seed", type=int, help="random seed of the candidate sampling")
+    p.add_argument("--ensemble", type=int, metavar="K",
+                   help="run K trackers (seeds seed, seed+1, ...) and write, joint by joint, "
+                        "the median of their results: more accurate, K times slower "
+                        "(default 1, from the config)")
     p.add_argument("--threads", type=int,
                    help="CPU threads scoring candidates (default 1; 0: one per core, up to 4; "
                         "torch's own threads are set to 1, which is faster on small batches)")
@@ -83,7 +87,8 @@ def main(argv=None) -> int:
         from torchtrack.run import track_video
 
         cfg = load_config(args.config, candidates=args.candidates, device=args.device,
-                          smooth=args.smooth, seed=args.seed, threads=args.threads)
+                          smooth=args.smooth, seed=args.seed, threads=args.threads,
+                          ensemble=args.ensemble)
         summary = track_video(args.video, args.init, args.out, cfg, start=args.start,
                               end=args.end, focal_px=args.focal_px, resume=args.resume,
                               auto_init=args.auto_init, visuals=not args.no_visuals,

@@ -57,6 +57,7 @@ class TrackerConfig:
     restart_every: int = 3          # frames between those checks (a lost limb stays lost for many frames)
     foreground: bool = True         # use a static-camera background model to weight pixels
     smooth: int = 5                 # centred moving-average window applied to the output (0: off)
+    ensemble: int = 1               # trackers with seeds seed, seed+1, ... run side by side, their outputs combined joint by joint by the median (1: one tracker; K costs K times the time)
     seed: int = 0
     device: str = "cpu"
     threads: int = 1                # CPU threads scoring candidates (0: one per core, up to 4; 1 was faster on a busy 2-core machine)
@@ -129,6 +130,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
         raise UserError(f"{source}: hidden_score must be between 0 and 1")
     if cfg.threads < 0:
         raise UserError(f"{source}: threads must be 0 (one per core) or more")
+    if cfg.ensemble < 1:
+        raise UserError(f"{source}: ensemble must be 1 (one tracker) or more")
     if cfg.smooth < 0:
         raise UserError(f"{source}: smooth must be 0 (off) or a window length")
 

@@ -1485,8 +1485,10 @@ def _square_offsets(radius: int, device: torch.device, dtype: torch.dtype) -> to
     return _OFFSETS[key]
 
 
-def build_tracker(config: TrackerConfig | None = None) -> Tracker:
-    """The default tracker for ``config`` (the config builder of STYLE.md's habit 7).
+def build_tracker(config: TrackerConfig | None = None):
+    """The default tracker for ``config`` (the config builder of STYLE.md's habit 7): a
+    :class:`Tracker`, or with ``config.ensemble`` above 1 an
+    :class:`~torchtrack.ensemble.EnsembleTracker` of that many, seeds ``seed, seed + 1, ...``.
 
     On the CPU, torch's own intra-op threads are set to 1 (a process-wide setting): on the
     tracker's small batches (hundreds of candidates) they cost more in barriers than they
@@ -1503,4 +1505,9 @@ def build_tracker(config: TrackerConfig | None = None) -> Tracker:
         threads = config.threads or min(4, os.cpu_count() or 1)
         if threads > 1:
             executor = ThreadPoolExecutor(threads, thread_name_prefix="torchtrack-score")
+    if config.ensemble > 1:
+        from .ensemble import EnsembleTracker
+        return EnsembleTracker([
+            Tracker(config.replace(seed=config.seed + m, ensemble=1), SkeletonFK(),
+                    HistogramBhattacharyya(), executor) for m in range(config.ensemble)])
     return Tracker(config, SkeletonFK(), HistogramBhattacharyya(), executor)

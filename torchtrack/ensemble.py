@@ -1,0 +1,124 @@
+"""Several trackers on one video, their outputs combined joint by joint (beyond the paper).
+
+One tracker's result depends on its random draws: on the synthetic suite a run's mean 2D
+error moves by 0.5-1.5 px with the seed alone, and where one run loses a limb for a while the
+others mostly do not lose it at the same frames. ``ensemble: K`` (``TrackerConfig.ensemble``)
+tracks with ``K`` members, the tracker with seeds ``seed, seed + 1, ...``, each on its own
+(they share nothing but the frames), and writes per frame, joint by joint:
+
+* ``joints2d``, ``scores``: the members' median (per coordinate);
+* ``angles``: the inverse kinematics of the members' median 3D joints (the root's rotation
+  taken from member 0; the tracker never turns it);
+* ``joints3d``: forward kinematics of those angles with the model's bone lengths from the
+  median pelvis, so that the written pose keeps its bones' lengths and agrees with its
+  angles, as a single tracker's does.
+
+Measured (``docs/RESULTS.md``, eighteenth session): three members on the suite's first 200
+frames (six clips, seeds 0 and 3 against the single tracker's seeds 0-5), mean 2D error 9.47
+-> 8.65 px (better on all six clips; wave_plain 3.83 -> 2.85), p95 38.0 -> 34.8 px, lost
+frames 7.8% -> 6.9%, PA-MPJPE 97.3 -> 93.5 mm; 2.63 against 7.83 fps (``bench_track.py``).
+
+Resuming (``--resume``) restores every member from the combined rows written; they then go
+their own ways again with their own draws.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+from torch import nn
+
+from .skeleton import inverse_kinematics
+
+
+@dataclass(frozen=True)
+class EnsembleModel:
+    """The members' :class:`~torchtrack.tracker.TrackModel` (one per seed: each draws its own
+    scored pixel subsets). The fields a run reports are member 0's (the same in all)."""
+    members: tuple
+
+    @property
+    def bone_lengths(self) -> torch.Tensor:
+        return self.members[0].bone_lengths
+
+    @property
+    def root_scale(self) -> float:
+        return self.members[0].root_scale
+
+    @property
+    def focal_px(self) -> float:
+        return self.members[0].focal_px
+
+
+@dataclass(frozen=True)
+class EnsembleState:
+    """The members' :class:`~torchtrack.tracker.TrackState` and the frame they are at
+    (``replace(state, frame=f)`` sets every member's frame too)."""
+    frame: int
+    members: tuple
+
+    def __post_init__(self):
+        if any(m.frame != self.frame for m in self.members):
+            object.__setattr__(self, "members",
+                               tuple(replace(m, frame=self.frame) for m in self.members))
+
+
+class EnsembleTracker(nn.Module):
+    """``K`` :class:`~torchtrack.tracker.Tracker` members with seeds ``seed + m``, used like
+    one tracker: ``initialise``, ``step``, ``outputs``, ``restore`` and ``restarts`` have the
+    tracker's signatures, on :class:`EnsembleModel` / :class:`EnsembleState`."""
+
+    def __init__(self, members):
+        super().__init__()
+        if len(members) < 2:
+            raise ValueError("an ensemble needs two members or more")
+        self.members = nn.ModuleList(members)
+        self.config = members[0].config
+
+    @property
+    def restarts(self) -> dict:
+        """The members' restart counts, summed (``Tracker.restarts``'s layout)."""
+        total: dict = {}
+        for member in self.members:
+            for part, counts in member.restarts.items():
+                into = total.setdefault(part, {})
+                for key, value in counts.items():
+                    into[key] = into.get(key, 0) + value
+        return total
+
+    def initialise(self, frame_bgr: np.ndarray, ann, focal_px: float, **kwargs
+                   ) -> tuple[EnsembleModel, EnsembleState]:
+        pairs = [m.initialise(frame_bgr, ann, focal_px, **kwargs) for m in self.members]
+        states = tuple(s for _, s in pairs)
+        return EnsembleModel(tuple(m for m, _ in pairs)), EnsembleState(states[0].frame, states)
+
+    def restore(self, model: EnsembleModel, state: EnsembleState, rows: dict) -> EnsembleState:
+        states = tuple(m.restore(mm, s, rows) for m, mm, s in
+                       zip(self.members, model.members, state.members))
+        return EnsembleState(states[0].frame, states)
+
+    def step(self, model: EnsembleModel, state: EnsembleState, frame_bgr: np.ndarray
+             ) -> EnsembleState:
+        # One after another: stepping them in two threads was slower here (2.45 against 2.63
+        # fps for three members on this 2-core machine; the tracker's Python holds the GIL).
+        states = tuple(m.step(mm, s, frame_bgr) for m, mm, s in
+                       zip(self.members, model.members, state.members))
+        return EnsembleState(states[0].frame, states)
+
+    @torch.inference_mode()
+    def outputs(self, model: EnsembleModel, state: EnsembleState
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One results row combined from the members' rows (module docstring)."""
+        rows = [m.outputs(mm, s) for m, mm, s in
+                zip(self.members, model.members, state.members)]
+        joints2d, joints3d, _, scores = (np.median(np.stack(x), 0) for x in zip(*rows))
+        first = state.members[0]
+        like = dict(dtype=first.cam.dtype, device=first.cam.device)
+        j3 = torch.as_tensor(joints3d, **like)
+        root = first.rot[0]
+        angles = inverse_kinematics(j3[None], root[None])[0]
+        fk = self.members[0].skeleton(angles[None], model.bone_lengths.to(**like), j3[None, 0],
+                                      root[None])
+        return (joints2d, fk.joints[0].cpu().double().numpy(),
+                torch.rad2deg(angles).cpu().double().numpy(), scores)
