@@ -33,7 +33,7 @@ arm_restart: 0.2             # the same for the arms, in the box they can reach 
 restart_every: 3             # frames between those checks (a lost limb stays lost for many frames)
 foreground: true             # use a static-camera background model to weight pixels
 smooth: 5                    # centred moving-average window applied to the output (0: off)
-ensemble: 1                  # trackers with seeds seed, seed+1, ... run side by side, their outputs combined joint by joint by the median (1: one tracker; K costs K times the time)
+ensemble: 1                  # trackers with seeds seed, seed+1, ... run side by side, their outputs combined joint by joint, weighted by their match scores (1: one tracker; K costs K times the time)
 seed: 0
 device: cpu
 threads: 1                   # CPU threads scoring candidates (0: one per core, up to 4; 1 was faster on a busy 2-core machine)

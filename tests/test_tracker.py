@@ -510,13 +510,14 @@ def test_gait_prior_ranks_a_walkers_ankles_against_the_other_leg(sequence):
     assert _walking(model, dc_replace(walker, walk=None)) is None
 
 
-def test_ensemble_writes_the_members_median(sequence):
+def test_ensemble_writes_the_members_score_weighted_mean(sequence):
     """``ensemble: 3`` (``EnsembleTracker``): its members are the tracker with seeds 0, 1, 2,
-    each exactly as it runs alone; each written row is their median joint by joint in 2D and
-    in scores, its angles the inverse kinematics of their median 3D joints, its 3D joints those
+    each exactly as it runs alone; each written row is, joint by joint, their mean weighted by
+    ``score ** SCORE_POWER`` (worked here from the members' own rows) in 2D and in scores, its
+    angles the inverse kinematics of their weighted mean 3D joints, its 3D joints those
     angles' forward kinematics with the model's bone lengths, within a few centimetres of
-    the median."""
-    from torchtrack.ensemble import EnsembleTracker
+    that mean."""
+    from torchtrack.ensemble import SCORE_POWER, EnsembleTracker
     from torchtrack.skeleton import SkeletonFK, inverse_kinematics
 
     frames = 8
@@ -525,22 +526,29 @@ def test_ensemble_writes_the_members_median(sequence):
     assert isinstance(build_tracker(TINY.replace(ensemble=3)), EnsembleTracker)
     assert together["state"].frame == frames - 1
     assert [m.frame for m in together["state"].members] == [frames - 1] * 3
-    np.testing.assert_array_equal(together["joints2d"],
-                                  np.median([a["joints2d"] for a in alone], 0))
-    np.testing.assert_array_equal(together["scores"], np.median([a["scores"] for a in alone], 0))
     assert not np.array_equal(alone[0]["joints2d"], alone[1]["joints2d"])   # they do differ
-    median3d = np.median([a["joints3d"] for a in alone], 0)
+    scores = np.stack([a["scores"] for a in alone])                         # (K, F, J)
+    w = np.maximum(scores, 1e-6) ** SCORE_POWER
+    w = w / w.sum(0)
+    mean2d = sum(w[k][..., None] * alone[k]["joints2d"] for k in range(3))
+    mean3d = sum(w[k][..., None] * alone[k]["joints3d"] for k in range(3))
+    np.testing.assert_allclose(together["joints2d"], mean2d, atol=1e-9)
+    np.testing.assert_allclose(together["scores"], (w * scores).sum(0), atol=1e-12)
+    # The weights follow the scores: where one member matches clearly best, it dominates.
+    top = scores.argmax(0)
+    clear = np.sort(scores, 0)[-1] > 1.2 * np.sort(scores, 0)[-2]
+    assert clear.any() and (np.take_along_axis(w, top[None], 0)[0][clear] > 0.68).all()
     j3 = torch.as_tensor(together["joints3d"])
     angles = torch.as_tensor(together["angles"])
-    torch.testing.assert_close(torch.rad2deg(inverse_kinematics(torch.as_tensor(median3d))),
+    torch.testing.assert_close(torch.rad2deg(inverse_kinematics(torch.as_tensor(mean3d))),
                                angles, atol=1e-3, rtol=0)
     model, _ = build_tracker(TINY).initialise(sequence["frames"][0], sequence["ann"],
                                               focal_from_annotation(sequence["ann"],
                                                                     sequence["size"], TINY)[0])
     fk = SkeletonFK()(torch.deg2rad(angles), model.bone_lengths.double(), j3[:, 0])
     torch.testing.assert_close(fk.joints, j3, atol=1e-6, rtol=0)
-    assert np.abs(together["joints3d"] - median3d).max() < 0.1
-    np.testing.assert_allclose(together["joints3d"][:, 0], median3d[:, 0], atol=1e-9)
+    assert np.abs(together["joints3d"] - mean3d).max() < 0.1
+    np.testing.assert_allclose(together["joints3d"][:, 0], mean3d[:, 0], atol=1e-9)
 
 
 def _zoomed(frame: np.ndarray, centre, m: float) -> np.ndarray:

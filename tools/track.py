@@ -56,8 +56,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, help="random seed of the candidate sampling")
     p.add_argument("--ensemble", type=int, metavar="K",
                    help="run K trackers (seeds seed, seed+1, ...) and write, joint by joint, "
-                        "the median of their results: more accurate, K times slower "
-                        "(default 1, from the config)")
+                        "their results' mean weighted by how well each matches there: more "
+                        "accurate, K times slower (default 1, from the config)")
     p.add_argument("--threads", type=int,
                    help="CPU threads scoring candidates (default 1; 0: one per core, up to 4; "
                         "torch's own threads are set to 1, which is faster on small batches)")

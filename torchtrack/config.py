@@ -57,7 +57,7 @@ class TrackerConfig:
     restart_every: int = 3          # frames between those checks (a lost limb stays lost for many frames)
     foreground: bool = True         # use a static-camera background model to weight pixels
     smooth: int = 5                 # centred moving-average window applied to the output (0: off)
-    ensemble: int = 1               # trackers with seeds seed, seed+1, ... run side by side, their outputs combined joint by joint by the median (1: one tracker; K costs K times the time)
+    ensemble: int = 1               # trackers with seeds seed, seed+1, ... run side by side, their outputs combined joint by joint, weighted by their match scores (1: one tracker; K costs K times the time)
     seed: int = 0
     device: str = "cpu"
     threads: int = 1                # CPU threads scoring candidates (0: one per core, up to 4; 1 was faster on a busy 2-core machine)

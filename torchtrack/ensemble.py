@@ -4,19 +4,28 @@ One tracker's result depends on its random draws: on the synthetic suite a run's
 error moves by 0.5-1.5 px with the seed alone, and where one run loses a limb for a while the
 others mostly do not lose it at the same frames. ``ensemble: K`` (``TrackerConfig.ensemble``)
 tracks with ``K`` members, the tracker with seeds ``seed, seed + 1, ...``, each on its own
-(they share nothing but the frames), and writes per frame, joint by joint:
+(they share nothing but the frames), and writes per frame, joint by joint, the members' mean
+weighted by their match scores for that joint to the power ``SCORE_POWER`` (8): a member that
+has lost a limb mostly matches it worse than those that have not.
 
-* ``joints2d``, ``scores``: the members' median (per coordinate);
-* ``angles``: the inverse kinematics of the members' median 3D joints (the root's rotation
-  taken from member 0; the tracker never turns it);
-* ``joints3d``: forward kinematics of those angles with the model's bone lengths from the
-  median pelvis, so that the written pose keeps its bones' lengths and agrees with its
-  angles, as a single tracker's does.
+* ``joints2d``, ``scores``: that weighted mean;
+* ``angles``: the inverse kinematics of the weighted mean of the members' 3D joints (the
+  root's rotation taken from member 0; the tracker never turns it);
+* ``joints3d``: forward kinematics of those angles with the model's bone lengths from that
+  mean pelvis, so that the written pose keeps its bones' lengths and agrees with its angles,
+  as a single tracker's does.
+
+How to combine was chosen on the single tracker's own runs combined after the fact (seeds
+0-5 of six clips, first 200 frames, three members): the per-coordinate median 8.69 px, the
+plain mean 8.61, the score-weighted mean with powers 1, 2, 4, 8, 16: 8.55, 8.50, 8.44, 8.38,
+8.35 (two and five members alike); on clips not used to choose, walk (24 seeds) 8.21 / 8.13
+/ 8.11 px for the median, the mean and power 8, walk_turn (12 seeds) 9.55 / 9.55 / 9.42.
 
 Measured (``docs/RESULTS.md``, eighteenth session): three members on the suite's first 200
 frames (six clips, seeds 0 and 3 against the single tracker's seeds 0-5), mean 2D error 9.47
--> 8.65 px (better on all six clips; wave_plain 3.83 -> 2.85), p95 38.0 -> 34.8 px, lost
-frames 7.8% -> 6.9%, PA-MPJPE 97.3 -> 93.5 mm; 2.63 against 7.83 fps (``bench_track.py``).
+-> 8.31 px (better on all six clips; wave_plain 3.83 -> 2.75), p95 38.0 -> 33.8 px, lost
+frames 7.8% -> 6.2%, PA-MPJPE 97.3 -> 92.0 mm (the per-coordinate median: 8.65 px, p95 34.8,
+6.9%, 93.5 mm); 2.63 against 7.83 fps (``bench_track.py``).
 
 Resuming (``--resume``) restores every member from the combined rows written; they then go
 their own ways again with their own draws.
@@ -30,6 +39,17 @@ import torch
 from torch import nn
 
 from .skeleton import inverse_kinematics
+
+
+SCORE_POWER = 8     # each member's weight for a joint: its match score to this power
+
+
+def combine_weights(scores: np.ndarray) -> np.ndarray:
+    """``(K, J)`` members' scores -> ``(K, J)`` weights summing to 1 over the members:
+    ``score ** SCORE_POWER`` (a score of 0 counts as 1e-6, so that a joint all members lost
+    still gets their mean)."""
+    w = np.clip(np.nan_to_num(scores, nan=0.0), 1e-6, 1.0) ** SCORE_POWER
+    return w / w.sum(0, keepdims=True)
 
 
 @dataclass(frozen=True)
@@ -112,7 +132,11 @@ class EnsembleTracker(nn.Module):
         """One results row combined from the members' rows (module docstring)."""
         rows = [m.outputs(mm, s) for m, mm, s in
                 zip(self.members, model.members, state.members)]
-        joints2d, joints3d, _, scores = (np.median(np.stack(x), 0) for x in zip(*rows))
+        joints2d, joints3d, _, scores = (np.stack(x) for x in zip(*rows))   # (K, J, ...)
+        weight = combine_weights(scores)                                    # (K, J)
+        joints2d = (weight[..., None] * joints2d).sum(0)
+        joints3d = (weight[..., None] * joints3d).sum(0)
+        scores = (weight * scores).sum(0)
         first = state.members[0]
         like = dict(dtype=first.cam.dtype, device=first.cam.device)
         j3 = torch.as_tensor(joints3d, **like)
