@@ -66,10 +66,6 @@ class EnsembleModel:
     def root_scale(self) -> float:
         return self.members[0].root_scale
 
-    @property
-    def focal_px(self) -> float:
-        return self.members[0].focal_px
-
 
 @dataclass(frozen=True)
 class EnsembleState:

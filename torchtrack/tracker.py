@@ -117,7 +117,7 @@ _TURN_WIDE = 0.6        # the body's largest turn per frame searched (radians, a
 _FACING_SLOW = 0.05     # the pelvis's sustained speed (spine lengths per frame) below which
 _FACING_FAST = 0.09     # the facing prior is off, and from which it is whole (walking: 0.12)
 _WALK_KEEP = 0.95       # the share of the pelvis's sustained motion kept from frame to frame
-_GAIT_FULL = 0.02       # arm ahead times leg ahead (arm and leg lengths) of a whole gait penalty
+_GAIT_FULL = 0.02       # a limb's lead times its pair's (in limb lengths) of a whole gait penalty
 _TORSO_CARDS = (_IDX["spine"], _IDX["neck"])   # the abdomen's and the chest's rectangles
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
@@ -1090,7 +1090,8 @@ class Tracker(nn.Module):
             else:
                 around = (best.theta[:, None], best.ratio[:, None])
             leg = gait = None
-            roots = cam[[chain[0] for chain in chains]][:, None]   # (G, 1, 3) hips, shoulders
+            if depth > 0 and (legs or walking is not None):
+                roots = cam[[chain[0] for chain in chains]][:, None]   # (G, 1, 3) hips, shoulders
             if legs and depth > 0:
                 leg = _leg_context(roots, cam[par][:, None], depth, side, *body)
             if walking is not None and depth > 0:
