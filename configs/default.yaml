@@ -27,6 +27,7 @@ foreshortening_bias: 0.05    # the written 3D pose reads each bone's 2D foreshor
 w_limits: 0.3                # joint limits of the legs: a knee bends one way, a thigh swings back only so far (0: off)
 w_facing: 1.0                # facing prior of the body's turn: a body that keeps walking faces the way it goes (0: off)
 w_gait: 0.0                  # gait prior of the limbs: while walking, the two legs swing against each other, and so do the arms (0: off)
+w_girdle: 0.3                # girdle prior: both hips keep their annotated line through the pelvis (one rigid bone) however the body turns (0: off)
 torso_stiffness: 4.0         # how strongly neck / shoulders / hips keep their torso pose
 leg_restart: 0.35            # unexplained share of the foreground below the pelvis that makes the legs be tried again from the annotated pose (0: never)
 arm_restart: 0.2             # the same for the arms, in the box they can reach beside the torso, searched wider about the rest pose (0: never)

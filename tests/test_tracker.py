@@ -510,6 +510,60 @@ def test_gait_prior_ranks_a_walkers_ankles_against_the_other_leg(sequence):
     assert _walking(model, dc_replace(walker, walk=None)) is None
 
 
+def test_girdle_prior_holds_the_hips_on_one_line_through_the_pelvis(sequence):
+    """``w_girdle``: both hips' candidates, drawn alike with the prior on and off, differ in
+    total by exactly ``w_girdle * (1 - exp(-((phi - phi0) / _GIRDLE_SIGMA)^2 / 2))``, ``phi``
+    the angle (worked here in numpy) between the candidate's bone and the other hip's bone
+    reversed, ``phi0`` that angle as annotated; ``_girdle_rest`` reads 2 x 10 degrees off a
+    shoulder line drooping 10 degrees on each side."""
+    from types import SimpleNamespace
+
+    from torchtrack.cardboard import prepare_frame
+    from torchtrack.tracker import _GIRDLE_SIGMA, _IDX, _girdle_rest
+
+    frame = sequence["frames"][0]
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], RECOVERY)
+    height, width = frame.shape[:2]
+    hips = (_IDX["r_hip"], _IDX["l_hip"])
+    placed = {}
+    for w in (0.0, 0.5):
+        tracker = build_tracker(RECOVERY.replace(w_girdle=w))
+        model, state = tracker.initialise(frame, sequence["ann"], focal)
+        maps = prepare_frame(tracker.histogram.quantize(torch.from_numpy(frame)),
+                             depth_buffer=torch.full((height, width), math.inf))
+        other = state.cam[list(hips[::-1])] - state.cam[0]
+        rest = _girdle_rest(model, list(hips))
+        girdle = (other, rest) if w > 0 else None
+        placed[w] = tracker._candidates(model, state, maps, hips,
+                                        state.uv[[0, 0]].view(2, 1, 2),
+                                        state.cam[[0, 0]].view(2, 1, 3),
+                                        state.rot[[0, 0]].view(2, 1, 3, 3), 64, girdle=girdle)
+    off, on = placed[0.0], placed[0.5]
+    torch.testing.assert_close(on.cam, off.cam)            # the same candidates
+    uv0 = np.array(sequence["ann"].joints_uv, dtype=float)
+    a, b = uv0[hips[0]] - uv0[0], uv0[hips[1]] - uv0[0]
+    phi0 = np.arccos(np.clip(-(a @ b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))
+    cam = off.cam.double().numpy().reshape(2, -1, 3)
+    pelvis = state.cam[0].double().numpy()
+    expected = []
+    for side in range(2):
+        bone = cam[side] - pelvis
+        away = -(state.cam[hips[1 - side]].double().numpy() - pelvis)
+        cos = bone @ away / np.linalg.norm(bone, axis=-1) / np.linalg.norm(away)
+        phi = np.arccos(np.clip(cos, -1, 1))
+        expected.append(0.5 * (1 - np.exp(-0.5 * ((phi - phi0) / _GIRDLE_SIGMA) ** 2)))
+    expected = np.concatenate(expected)
+    np.testing.assert_allclose((off.total - on.total).double().numpy(), expected, atol=2e-4)
+    assert expected.max() > 0.1 and expected.min() < 0.01     # the fan of candidates spans it
+    # A shoulder line drooping 10 degrees on each side of the neck: 20 degrees off one line.
+    uv = torch.zeros(16, 2)
+    droop = math.radians(10)
+    uv[_IDX["r_shoulder"]] = torch.tensor([-math.cos(droop), math.sin(droop)])
+    uv[_IDX["l_shoulder"]] = torch.tensor([math.cos(droop), math.sin(droop)])
+    rest = _girdle_rest(SimpleNamespace(init_uv=uv), [_IDX["r_shoulder"], _IDX["l_shoulder"]])
+    torch.testing.assert_close(rest, torch.full((2,), 2 * droop), atol=1e-5, rtol=0)
+
+
 def test_ensemble_writes_the_members_score_weighted_mean(sequence):
     """``ensemble: 3`` (``EnsembleTracker``): its members are the tracker with seeds 0, 1, 2,
     each exactly as it runs alone; each written row is, joint by joint, their mean weighted by

@@ -51,6 +51,7 @@ class TrackerConfig:
     w_limits: float = 0.3           # joint limits of the legs: a knee bends one way, a thigh swings back only so far (0: off)
     w_facing: float = 1.0           # facing prior of the body's turn: a body that keeps walking faces the way it goes (0: off)
     w_gait: float = 0.0             # gait prior of the limbs: while walking, the two legs swing against each other, and so do the arms (0: off)
+    w_girdle: float = 0.3           # girdle prior: both hips keep their annotated line through the pelvis (one rigid bone) however the body turns (0: off)
     torso_stiffness: float = 4.0    # how strongly neck / shoulders / hips keep their torso pose
     leg_restart: float = 0.35       # unexplained share of the foreground below the pelvis that makes the legs be tried again from the annotated pose (0: never)
     arm_restart: float = 0.2        # the same for the arms, in the box they can reach beside the torso, searched wider about the rest pose (0: never)
@@ -120,7 +121,7 @@ def _check(cfg: TrackerConfig, source: str) -> None:
     if not 0.0 < cfg.torso_share <= 1.0:
         raise UserError(f"{source}: torso_share must be above 0 and at most 1")
     for name in ("w_hist", "w_layout", "w_foreground", "w_edge", "w_motion", "w_length",
-                 "w_length_torso", "w_depth", "w_limits", "w_facing", "w_gait",
+                 "w_length_torso", "w_depth", "w_limits", "w_facing", "w_gait", "w_girdle",
                  "torso_stiffness"):
         if getattr(cfg, name) < 0:
             raise UserError(f"{source}: {name} must be 0 (off) or more")

@@ -38,7 +38,8 @@ foreground it can reach unexplained, it is placed again from the annotated pose,
 ``Tracker._restart``), and the body's turn about its vertical axis (``turn_candidates``:
 shoulders and hips turned together before the limbs are searched, see ``Tracker._turn``), a
 gait prior while the body walks (``w_gait``, off by default: the two legs, and the two arms,
-swing against each other, see :func:`_gait_penalty`); the
+swing against each other, see :func:`_gait_penalty`), a girdle prior (``w_girdle``: both
+hips keep the line through the pelvis they were annotated with, one rigid bone); the
 written 3D pose reads each bone's foreshortening ``foreshortening_bias`` nearer 1
 (:func:`_unleaned`).
 
@@ -118,6 +119,8 @@ _FACING_SLOW = 0.05     # the pelvis's sustained speed (spine lengths per frame)
 _FACING_FAST = 0.09     # the facing prior is off, and from which it is whole (walking: 0.12)
 _WALK_KEEP = 0.95       # the share of the pelvis's sustained motion kept from frame to frame
 _GAIT_FULL = 0.02       # a limb's lead times its pair's (in limb lengths) of a whole gait penalty
+_PARTNER = {a: b for pair in _TURN_PAIRS for a, b in (pair, pair[::-1])}   # the other side
+_GIRDLE_SIGMA = 0.25    # the girdle prior's width (radians off one line through the parent)
 _TORSO_CARDS = (_IDX["spine"], _IDX["neck"])   # the abdomen's and the chest's rectangles
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
@@ -869,6 +872,7 @@ class Tracker(nn.Module):
                     spread: float = 0.3,
                     leg: tuple[torch.Tensor, torch.Tensor | None] | None = None,
                     gait: tuple[torch.Tensor, ...] | None = None,
+                    girdle: tuple[torch.Tensor, torch.Tensor] | None = None,
                     coarse: bool = False) -> _Placed:
         """Draw, lift (both depth roots), pose (IK) and score candidates of ``G`` joints at once.
 
@@ -889,6 +893,10 @@ class Tracker(nn.Module):
                 weight)``: each parent hypothesis's shoulder or hip ``(G, B, 3)``, the other
                 limb's phase ``(G,)`` (:func:`_gait_phase`), the way the body walks ``(2,)``
                 and how surely ``()`` (:func:`_walking`): the gait prior then applies.
+            girdle: for a hip (or a shoulder), ``(other, rest)``: the other side's bone from
+                the same parent ``(G, 3)`` and how far off one line through the parent the two
+                were annotated ``(G,)`` radians: the girdle prior (``w_girdle``) then holds
+                them that way (:meth:`_track_chains` passes it for the hips).
             coarse: a coarse pass: scored on the ``coarse_pixels`` templates where set.
 
         Returns:
@@ -998,6 +1006,14 @@ class Tracker(nn.Module):
             ahead = ((cam_j - top[:, :, None, None, :])[..., [0, 2]] * way).sum(-1)
             ahead = ahead / limb[col + (None,)]
             total = total - cfg.w_gait * weight * _gait_penalty(ahead, phase[col + (None,)])
+        if girdle is not None:
+            # The pelvis is rigid: both hips keep the angle they were annotated at through
+            # the pelvis, whichever way the body turns.
+            other, rest = girdle
+            away = -other / torch.linalg.vector_norm(other, dim=-1, keepdim=True).clamp_min(1e-9)
+            cos = (bone * away[col + (None,)]).sum(-1) / length[:, None, None, None]
+            off = torch.acos(cos.clamp(-1.0, 1.0)) - rest[col + (None,)]
+            total = total - cfg.w_girdle * _bounded((off / _GIRDLE_SIGMA) ** 2)
         if name in _STIFF:
             da = ((ang - state.angles[segs][:, None, None, None]) / 0.12) ** 2
             total = total - 0.1 * cfg.torso_stiffness * _bounded(da.sum(-1))
@@ -1048,6 +1064,14 @@ class Tracker(nn.Module):
             weight, move = walking
             way = move / torch.linalg.vector_norm(move).clamp_min(1e-9)   # unit (x, z)
             phase = _gait_phase(model, state, chains, way)
+        girdle = None
+        if legs and cfg.w_girdle > 0:
+            # Drawn together, each side sees the other's predicted (turned) bone; drawn alone,
+            # the other's as placed this frame. (The shoulders' too cost kick's arms 1.4 px.)
+            src = state.cam if g > 1 else cam
+            top = [chain[0] for chain in chains]
+            other = [_PARTNER[j] for j in top]
+            girdle = (src[other] - src[parents], _girdle_rest(model, top))
         hip_cam = None                              # (G, B, 3) the hip (shoulder) of each
         #                                             hypothesis
         levels, tops, backs = [], [], []
@@ -1061,7 +1085,8 @@ class Tracker(nn.Module):
                 gait = (hip_cam, phase, way, weight)
             placed = self._candidates(model, state, maps, joints, hyp.uv.view(g, b, 2),
                                       hyp.cam.view(g, b, 3), hyp.rot.view(g, b, 3, 3),
-                                      max(8, n_coarse // b), leg=leg, gait=gait, coarse=True)
+                                      max(8, n_coarse // b), leg=leg, gait=gait,
+                                      girdle=girdle if depth == 0 else None, coarse=True)
             per = placed.total.shape[0] // (g * b)
             total = acc.repeat_interleave(per, 1) + placed.total.view(g, b * per)  # (G, B per)
             keep = 1 if depth == len(chains[0]) - 1 else min(cfg.beam, total.shape[1])
@@ -1099,7 +1124,8 @@ class Tracker(nn.Module):
             fine = self._candidates(model, state, maps, joints, uv[par][:, None],
                                     cam[par][:, None], rot[par][:, None],
                                     self._counts(JOINTS[joints[0]])[1],
-                                    around=around, leg=leg, gait=gait)
+                                    around=around, leg=leg, gait=gait,
+                                    girdle=girdle if depth == 0 else None)
             totals = fine.total.view(g, -1)
             pick = torch.argmax(totals, 1)
             best_total = totals.gather(1, pick[:, None])[:, 0]
@@ -1421,6 +1447,18 @@ def _walked(walk: torch.Tensor | None, before: torch.Tensor, after: torch.Tensor
     halved)."""
     move = torch.stack([after[0] - before[0], 0.5 * (after[2] - before[2])])
     return (1 - _WALK_KEEP) * move if walk is None else _WALK_KEEP * walk + (1 - _WALK_KEEP) * move
+
+
+def _girdle_rest(model: TrackModel, joints: list[int]) -> torch.Tensor:
+    """``(G,)`` how far off one line through their parent each of ``joints`` (shoulders or
+    hips) and the other side were annotated, radians (one depth: the image's angle)."""
+    uv = model.init_uv
+    par = [PARENTS[j] for j in joints]
+    mine = uv[joints] - uv[par]
+    theirs = uv[[_PARTNER[j] for j in joints]] - uv[par]
+    cos = -(mine * theirs).sum(-1) / (torch.linalg.vector_norm(mine, dim=-1)
+                                      * torch.linalg.vector_norm(theirs, dim=-1)).clamp_min(1e-9)
+    return torch.acos(cos.clamp(-1.0, 1.0))
 
 
 def _wrap(angle: torch.Tensor) -> torch.Tensor:
