@@ -1069,9 +1069,9 @@ class Tracker(nn.Module):
             # Drawn together, each side sees the other's predicted (turned) bone; drawn alone,
             # the other's as placed this frame. (The shoulders' too cost kick's arms 1.4 px.)
             src = state.cam if g > 1 else cam
-            top = [chain[0] for chain in chains]
-            other = [_PARTNER[j] for j in top]
-            girdle = (src[other] - src[parents], _girdle_rest(model, top))
+            hips = [chain[0] for chain in chains]
+            other = [_PARTNER[j] for j in hips]
+            girdle = (src[other] - src[parents], _girdle_rest(model, hips))
         hip_cam = None                              # (G, B, 3) the hip (shoulder) of each
         #                                             hypothesis
         levels, tops, backs = [], [], []
