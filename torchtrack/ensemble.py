@@ -25,7 +25,8 @@ Measured (``docs/RESULTS.md``, eighteenth session): three members on the suite's
 frames (six clips, seeds 0 and 3 against the single tracker's seeds 0-5), mean 2D error 9.47
 -> 8.31 px (better on all six clips; wave_plain 3.83 -> 2.75), p95 38.0 -> 33.8 px, lost
 frames 7.8% -> 6.2%, PA-MPJPE 97.3 -> 92.0 mm (the per-coordinate median: 8.65 px, p95 34.8,
-6.9%, 93.5 mm); 2.63 against 7.83 fps (``bench_track.py``).
+6.9%, 93.5 mm); 2.63 against 7.83 fps (``bench_track.py``). With the girdle prior
+(nineteenth session): 8.02 against 9.26 px, PA-MPJPE 88.8 against 95.1 mm.
 
 Resuming (``--resume``) restores every member from the combined rows written; they then go
 their own ways again with their own draws.
