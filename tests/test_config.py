@@ -37,6 +37,7 @@ def test_overrides_and_file(tmp_path):
     ("w_gait: -0.1\n", "w_gait must be 0 \\(off\\) or more"),
     ("w_girdle: -0.3\n", "w_girdle must be 0 \\(off\\) or more"),
     ("ensemble: 0\n", "ensemble must be 1 \\(one tracker\\) or more"),
+    ("workers: -1\n", "workers must be 0 \\(one per CPU core\\) or more"),
     ("foreshortening_bias: 1.5\n", "foreshortening_bias must be between 0 \\(off\\) and 1"),
     ("turn_candidates: -1\n", "turn_candidates must be 0 \\(off\\) or more"),
     ("depth_candidates: -1\n", "depth_candidates must be 0 \\(off\\) or more"),

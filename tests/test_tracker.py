@@ -8,6 +8,7 @@ the first frame's joints still is about 11 px off on average; a working tracker 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -60,6 +61,9 @@ def run(config: TrackerConfig, seq: dict, frames: int | None = None, device="cpu
     out = {k: np.stack([r[i] for r in rows]) for i, k in
            enumerate(("joints2d", "joints3d", "angles", "scores"))}
     out["state"] = state
+    out["restarts"] = tracker.restarts
+    if hasattr(tracker, "close"):
+        tracker.close()
     return out
 
 
@@ -90,7 +94,7 @@ def test_outputs_have_the_interface_shapes_and_units(sequence, device):
     assert out["joints3d"].shape == (4, len(JOINTS), 3)
     assert out["angles"].shape == (4, len(SEGMENTS), 3)
     assert out["scores"].shape == (4, len(JOINTS))
-    assert all(v.dtype == np.float64 for k, v in out.items() if k != "state")
+    assert all(v.dtype == np.float64 for k, v in out.items() if k not in ("state", "restarts"))
     assert ((out["scores"] >= 0) & (out["scores"] <= 1)).all()
     # The annotated frame is given back as annotated; angles are degrees.
     np.testing.assert_allclose(out["joints2d"][0], sequence["ann"].joints_uv, atol=1e-3)
@@ -239,7 +243,6 @@ def test_folded_limbs_come_back(sequence, part):
     on this short clip come back without the restart (5.6 px at frame 18) and with it stay 23
     px off; on the suite the arm restart is still worth 1.8 px with the edge term on
     (docs/RESULTS.md, fifth session)."""
-    from dataclasses import replace
 
     from torchtrack.bvh import load_bvh
     from torchtrack.synth import make_background, motion_from_bvh
@@ -603,6 +606,38 @@ def test_ensemble_writes_the_members_score_weighted_mean(sequence):
     torch.testing.assert_close(fk.joints, j3, atol=1e-6, rtol=0)
     assert np.abs(together["joints3d"] - mean3d).max() < 0.1
     np.testing.assert_allclose(together["joints3d"][:, 0], mean3d[:, 0], atol=1e-9)
+
+
+def test_ensemble_in_worker_processes_tracks_as_in_this_one(sequence):
+    """``workers: 2``: the members stepped in two worker processes (``torchtrack.workers``)
+    write exactly the rows and restart counts of the same ensemble stepped here; a state the
+    workers have moved on from is refused, a worker that dies is reported, and ``close``
+    ends them."""
+    from torchtrack.ensemble import EnsembleTracker
+
+    frames = 6
+    here = run(TINY.replace(ensemble=3, workers=1), sequence, frames)
+    there = run(TINY.replace(ensemble=3, workers=2), sequence, frames)
+    for key in ("joints2d", "joints3d", "angles", "scores"):
+        np.testing.assert_array_equal(there[key], here[key])
+    assert there["restarts"] == here["restarts"]
+    assert there["state"].frame == frames - 1
+
+    tracker = build_tracker(TINY.replace(ensemble=2, workers=2))
+    assert isinstance(tracker, EnsembleTracker) and tracker.workers == 2
+    focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], TINY)
+    model, first = tracker.initialise(sequence["frames"][0], sequence["ann"], focal)
+    procs = list(tracker._pool.procs)
+    assert len(procs) == 2 and all(p.poll() is None for p in procs)
+    second = tracker.step(model, first, sequence["frames"][1])
+    with pytest.raises(ValueError, match="moved on"):
+        tracker.step(model, first, sequence["frames"][1])
+    procs[1].kill()
+    procs[1].wait()
+    with pytest.raises(RuntimeError, match="exited unexpectedly"):
+        tracker.step(model, second, sequence["frames"][2])
+    tracker.close()
+    assert all(p.poll() is not None for p in procs)
 
 
 def _zoomed(frame: np.ndarray, centre, m: float) -> np.ndarray:

@@ -59,6 +59,7 @@ class TrackerConfig:
     foreground: bool = True         # use a static-camera background model to weight pixels
     smooth: int = 5                 # centred moving-average window applied to the output (0: off)
     ensemble: int = 1               # trackers with seeds seed, seed+1, ... run side by side, their outputs combined joint by joint, weighted by their match scores (1: one tracker; K costs K times the time)
+    workers: int = 0                # processes the ensemble's members are stepped in, side by side (0: one per CPU core, up to ensemble; 1: all in this one; CPU only)
     seed: int = 0
     device: str = "cpu"
     threads: int = 1                # CPU threads scoring candidates (0: one per core, up to 4; 1 was faster on a busy 2-core machine)
@@ -133,6 +134,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
         raise UserError(f"{source}: threads must be 0 (one per core) or more")
     if cfg.ensemble < 1:
         raise UserError(f"{source}: ensemble must be 1 (one tracker) or more")
+    if cfg.workers < 0:
+        raise UserError(f"{source}: workers must be 0 (one per CPU core) or more")
     if cfg.smooth < 0:
         raise UserError(f"{source}: smooth must be 0 (off) or a window length")
 

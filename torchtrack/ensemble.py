@@ -56,7 +56,8 @@ def combine_weights(scores: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class EnsembleModel:
     """The members' :class:`~torchtrack.tracker.TrackModel` (one per seed: each draws its own
-    scored pixel subsets). The fields a run reports are member 0's (the same in all)."""
+    scored pixel subsets), or with the members in worker processes a :class:`RemoteModel`
+    each. The fields a run reports are member 0's (the same in all)."""
     members: tuple
 
     @property
@@ -69,9 +70,25 @@ class EnsembleModel:
 
 
 @dataclass(frozen=True)
+class RemoteModel:
+    """What this process knows of a member whose model lives in a worker process."""
+    bone_lengths: torch.Tensor
+    root_scale: float
+    root_rot: torch.Tensor      # (3, 3) the root's rotation (the tracker never turns it)
+
+
+@dataclass(frozen=True)
+class RemoteState:
+    """A member's state that lives in a worker process: its frame, and how many commands
+    the worker has carried out (a state can be stepped once: the worker's moves on)."""
+    frame: int
+    version: int
+
+
+@dataclass(frozen=True)
 class EnsembleState:
-    """The members' :class:`~torchtrack.tracker.TrackState` and the frame they are at
-    (``replace(state, frame=f)`` sets every member's frame too)."""
+    """The members' :class:`~torchtrack.tracker.TrackState` (or :class:`RemoteState`) and the
+    frame they are at (``replace(state, frame=f)`` sets every member's frame too)."""
     frame: int
     members: tuple
 
@@ -84,41 +101,76 @@ class EnsembleState:
 class EnsembleTracker(nn.Module):
     """``K`` :class:`~torchtrack.tracker.Tracker` members with seeds ``seed + m``, used like
     one tracker: ``initialise``, ``step``, ``outputs``, ``restore`` and ``restarts`` have the
-    tracker's signatures, on :class:`EnsembleModel` / :class:`EnsembleState`."""
+    tracker's signatures, on :class:`EnsembleModel` / :class:`EnsembleState`.
 
-    def __init__(self, members):
+    With ``workers`` above 1 and tracking on the CPU, the members are stepped in that many
+    worker processes side by side (:mod:`torchtrack.workers`; member ``m`` in worker ``m %
+    workers``), each member exactly as it runs here. Their models and states then live in
+    the workers (the returned ones are :class:`RemoteModel` / :class:`RemoteState`), so a
+    state can be stepped only once, forward; :meth:`close` (or the end of the program) ends
+    the workers, and ``initialise`` starts them again."""
+
+    def __init__(self, members, workers: int = 1):
         super().__init__()
         if len(members) < 2:
             raise ValueError("an ensemble needs two members or more")
         self.members = nn.ModuleList(members)
         self.config = members[0].config
+        self.workers = max(1, min(int(workers), len(members)))
+        self._pool = None
+        self._remote = None     # (version, member rows in member order, restarts)
 
     @property
     def restarts(self) -> dict:
         """The members' restart counts, summed (``Tracker.restarts``'s layout)."""
+        counts = (self._remote[2] if self._pool is not None
+                  else [member.restarts for member in self.members])
         total: dict = {}
-        for member in self.members:
-            for part, counts in member.restarts.items():
+        for member in counts:
+            for part, count in member.items():
                 into = total.setdefault(part, {})
-                for key, value in counts.items():
+                for key, value in count.items():
                     into[key] = into.get(key, 0) + value
         return total
 
     def initialise(self, frame_bgr: np.ndarray, ann, focal_px: float, **kwargs
                    ) -> tuple[EnsembleModel, EnsembleState]:
+        self.close()
+        device = torch.device(kwargs.get("device", "cpu"))
+        if self.workers > 1 and device.type == "cpu":
+            from .workers import WorkerPool
+
+            self._pool = WorkerPool([[m.config for m in self.members[w::self.workers]]
+                                     for w in range(self.workers)])
+            answers = self._pool.call("initialise", frame_bgr, ann, focal_px, kwargs)
+            bones, scale, root = answers[0][2]
+            self._take(answers, 0)
+            model = RemoteModel(bones, scale, root)
+            return (EnsembleModel((model,) * len(self.members)),
+                    self._remote_state(self._remote[1][0][1]))
         pairs = [m.initialise(frame_bgr, ann, focal_px, **kwargs) for m in self.members]
         states = tuple(s for _, s in pairs)
         return EnsembleModel(tuple(m for m, _ in pairs)), EnsembleState(states[0].frame, states)
 
     def restore(self, model: EnsembleModel, state: EnsembleState, rows: dict) -> EnsembleState:
+        if self._pool is not None:
+            self._check(state)
+            self._take(self._pool.call("restore", rows), self._remote[0] + 1)
+            return self._remote_state(self._remote[1][0][1])
         states = tuple(m.restore(mm, s, rows) for m, mm, s in
                        zip(self.members, model.members, state.members))
         return EnsembleState(states[0].frame, states)
 
     def step(self, model: EnsembleModel, state: EnsembleState, frame_bgr: np.ndarray
              ) -> EnsembleState:
-        # One after another: stepping them in two threads was slower here (2.45 against 2.63
-        # fps for three members on this 2-core machine; the tracker's Python holds the GIL).
+        if self._pool is not None:
+            self._check(state)
+            frame = frame_bgr.cpu() if isinstance(frame_bgr, torch.Tensor) else frame_bgr
+            self._take(self._pool.call("step", frame, state.frame), self._remote[0] + 1)
+            return self._remote_state(self._remote[1][0][1])
+        # In this process, one after another: stepping them in two threads was slower here
+        # (2.45 against 2.63 fps for three members on this 2-core machine; the tracker's
+        # Python holds the GIL).
         states = tuple(m.step(mm, s, frame_bgr) for m, mm, s in
                        zip(self.members, model.members, state.members))
         return EnsembleState(states[0].frame, states)
@@ -127,19 +179,52 @@ class EnsembleTracker(nn.Module):
     def outputs(self, model: EnsembleModel, state: EnsembleState
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """One results row combined from the members' rows (module docstring)."""
-        rows = [m.outputs(mm, s) for m, mm, s in
-                zip(self.members, model.members, state.members)]
+        if self._pool is not None:
+            self._check(state)
+            rows = [row for row, _ in self._remote[1]]
+            root = model.members[0].root_rot
+        else:
+            rows = [m.outputs(mm, s) for m, mm, s in
+                    zip(self.members, model.members, state.members)]
+            root = state.members[0].rot[0]
         joints2d, joints3d, _, scores = (np.stack(x) for x in zip(*rows))   # (K, J, ...)
         weight = combine_weights(scores)                                    # (K, J)
         joints2d = (weight[..., None] * joints2d).sum(0)
         joints3d = (weight[..., None] * joints3d).sum(0)
         scores = (weight * scores).sum(0)
-        first = state.members[0]
-        like = dict(dtype=first.cam.dtype, device=first.cam.device)
+        like = dict(dtype=root.dtype, device=root.device)
         j3 = torch.as_tensor(joints3d, **like)
-        root = first.rot[0]
         angles = inverse_kinematics(j3[None], root[None])[0]
         fk = self.members[0].skeleton(angles[None], model.bone_lengths.to(**like), j3[None, 0],
                                       root[None])
         return (joints2d, fk.joints[0].cpu().double().numpy(),
                 torch.rad2deg(angles).cpu().double().numpy(), scores)
+
+    def close(self) -> None:
+        """End the worker processes, if any (a no-op in this process)."""
+        if self._pool is not None:
+            self._pool.close()
+        self._pool = self._remote = None
+
+    def __del__(self):
+        self.close()
+
+    # The members in worker processes: their answers kept in member order.
+
+    def _take(self, answers: list, version: int) -> None:
+        rows = [None] * len(self.members)
+        restarts = [None] * len(self.members)
+        for w, answer in enumerate(answers):
+            for i, (row, restart) in enumerate(zip(answer[0], answer[1])):
+                rows[w + i * self.workers] = row
+                restarts[w + i * self.workers] = restart
+        self._remote = (version, rows, restarts)
+
+    def _remote_state(self, frame: int) -> EnsembleState:
+        version = self._remote[0]
+        return EnsembleState(frame, tuple(RemoteState(frame, version) for _ in self.members))
+
+    def _check(self, state: EnsembleState) -> None:
+        if not state.members or state.members[0].version != self._remote[0]:
+            raise ValueError("this ensemble's members run in worker processes, which have "
+                             "moved on from that state: step only the latest state")

@@ -1527,7 +1527,9 @@ def _square_offsets(radius: int, device: torch.device, dtype: torch.dtype) -> to
 def build_tracker(config: TrackerConfig | None = None):
     """The default tracker for ``config`` (the config builder of STYLE.md's habit 7): a
     :class:`Tracker`, or with ``config.ensemble`` above 1 an
-    :class:`~torchtrack.ensemble.EnsembleTracker` of that many, seeds ``seed, seed + 1, ...``.
+    :class:`~torchtrack.ensemble.EnsembleTracker` of that many, seeds ``seed, seed + 1, ...``,
+    stepped in ``config.workers`` processes (0: one per CPU core, up to ``ensemble``; on the
+    CPU only, see :mod:`torchtrack.workers`).
 
     On the CPU, torch's own intra-op threads are set to 1 (a process-wide setting): on the
     tracker's small batches (hundreds of candidates) they cost more in barriers than they
@@ -1538,15 +1540,33 @@ def build_tracker(config: TrackerConfig | None = None):
     machine at load 4 (median fps of back-to-back runs, tools/track.py and bench_track.py).
     """
     config = config or TrackerConfig()
-    executor = None
-    if torch.device(config.device).type == "cpu":
-        torch.set_num_threads(1)
-        threads = config.threads or min(4, os.cpu_count() or 1)
-        if threads > 1:
-            executor = ThreadPoolExecutor(threads, thread_name_prefix="torchtrack-score")
     if config.ensemble > 1:
         from .ensemble import EnsembleTracker
-        return EnsembleTracker([
-            Tracker(config.replace(seed=config.seed + m, ensemble=1), SkeletonFK(),
-                    HistogramBhattacharyya(), executor) for m in range(config.ensemble)])
+
+        members = [config.replace(seed=config.seed + m, ensemble=1)
+                   for m in range(config.ensemble)]
+        workers = config.workers or min(config.ensemble, os.cpu_count() or 1)
+        if torch.device(config.device).type != "cpu":
+            workers = 1
+        executor = _executor(config)                # one pool for the members in this process
+        return EnsembleTracker([single_tracker(c, executor) for c in members],
+                               workers=min(workers, config.ensemble))
+    return single_tracker(config, _executor(config))
+
+
+def single_tracker(config: TrackerConfig, executor: Executor | None = None) -> Tracker:
+    """One :class:`Tracker` for ``config`` (its ``ensemble`` ignored) scoring in ``executor``
+    (None: in the calling thread), torch's intra-op threads set as :func:`build_tracker`
+    says."""
+    if torch.device(config.device).type == "cpu":
+        torch.set_num_threads(1)
     return Tracker(config, SkeletonFK(), HistogramBhattacharyya(), executor)
+
+
+def _executor(config: TrackerConfig) -> Executor | None:
+    """The pool of ``config.threads`` scoring threads, or None for one (or off the CPU)."""
+    if torch.device(config.device).type != "cpu":
+        return None
+    threads = config.threads or min(4, os.cpu_count() or 1)
+    return ThreadPoolExecutor(threads, thread_name_prefix="torchtrack-score") if threads > 1 \
+        else None
