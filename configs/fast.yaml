@@ -13,3 +13,4 @@
 candidates: 128
 root_candidates: 128
 eval_pixels: 128
+ensemble: 1             # one tracker (the defaults' two run in two worker processes: on 2 cores about as fast, 0.85 px better)

@@ -142,6 +142,7 @@ def _bad_inputs(clip, tmp: Path) -> dict:
         "--device cuda without a GPU": dict(extra=("--device", "cuda")),
         "unknown option": dict(extra=("--frobnicate", "5")),
         "--threads 0": dict(extra=("--threads", "0")),
+        "--workers -1": dict(extra=("--workers", "-1")),
         "--resume with no earlier run": dict(extra=("--resume",)),
     }
 
@@ -150,7 +151,7 @@ BAD = ["missing video", "unreadable video", "empty video", "folder without image
        "INIT.json not JSON", "INIT.json without joints", "INIT.json missing",
        "joint outside the frame", "bone of zero length", "arm held out sideways",
        "--start past the end", "--end before --start", "unknown config key",
-       "--device cuda without a GPU", "unknown option", "--threads 0",
+       "--device cuda without a GPU", "unknown option", "--threads 0", "--workers -1",
        "--resume with no earlier run"]
 
 
@@ -286,20 +287,29 @@ def test_frames_are_streamed_not_held(clip, tmp_path, monkeypatch):
 
 
 def test_rows_are_on_disk_while_tracking(clip, tmp_path, monkeypatch):
-    """Each frame's rows are flushed to all four files before the next frame is tracked."""
+    """Each frame's rows are flushed to all four files before the next frame is tracked (by
+    the ensemble of the defaults, its members in worker processes, or by one tracker)."""
+    from torchtrack import ensemble as ensemble_mod
+
     out = tmp_path / "out"
-    seen = []
+    seen = {}
 
-    original = tracker_mod.Tracker.step
+    def spy(cls, kind):
+        original = cls.step
 
-    def spying(self, model, state, frame):
-        seen.append({n: len((out / n).read_text().splitlines()) - 1 for n in FILES})
-        return original(self, model, state, frame)
+        def spying(self, model, state, frame):
+            seen.setdefault(kind, []).append(
+                {n: len((out / n).read_text().splitlines()) - 1 for n in FILES})
+            return original(self, model, state, frame)
+        monkeypatch.setattr(cls, "step", spying)
 
-    monkeypatch.setattr(tracker_mod.Tracker, "step", spying)
-    assert track(clip, out, "--end", "5", "--no-visuals") == 0
-    assert [s["joints2d.csv"] for s in seen] == [1, 2, 3, 4]
-    assert all(len(set(s.values())) == 1 for s in seen)
+    spy(tracker_mod.Tracker, "single")
+    spy(ensemble_mod.EnsembleTracker, "ensemble")
+    for kind, extra in (("ensemble", ()), ("single", ("--ensemble", "1"))):
+        seen.clear()
+        assert track(clip, out, "--end", "5", "--no-visuals", *extra) == 0
+        assert [s["joints2d.csv"] for s in seen[kind]] == [1, 2, 3, 4]
+        assert all(len(set(s.values())) == 1 for s in seen[kind])
 
 
 # ----------------------------------------------------------------------------- stopping early

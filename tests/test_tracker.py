@@ -16,6 +16,7 @@ import torch
 
 from torchtrack.annotation import load_init, parse_init
 from torchtrack.config import TrackerConfig
+from torchtrack.errors import UserError
 from torchtrack.results import read_results
 from torchtrack.skeleton import JOINTS, PARENTS, SEGMENTS
 from torchtrack.synth import DEMO_BVH, SynthOptions, render_sequence
@@ -23,8 +24,8 @@ from torchtrack.tracker import TrackState, build_tracker, focal_from_annotation
 from torchtrack.video import VideoReader
 
 # Fewer candidates than the defaults, for speed on CPU; enough to follow this clip.
-RECOVERY = TrackerConfig(candidates=128, root_candidates=128, beam=3)
-TINY = TrackerConfig(candidates=16, root_candidates=16, beam=2, template_pixels=64,
+RECOVERY = TrackerConfig(candidates=128, root_candidates=128, beam=3, ensemble=1)
+TINY = TrackerConfig(ensemble=1, candidates=16, root_candidates=16, beam=2, template_pixels=64,
                      eval_pixels=32)
 
 
@@ -632,10 +633,16 @@ def test_ensemble_in_worker_processes_tracks_as_in_this_one(sequence):
     second = tracker.step(model, first, sequence["frames"][1])
     with pytest.raises(ValueError, match="moved on"):
         tracker.step(model, first, sequence["frames"][1])
+    # A user's error in a worker comes back as it is (one line for the command), the
+    # members' states as they were.
+    with pytest.raises(UserError, match="frame 2 is 160x120"):
+        tracker.step(model, second, sequence["frames"][2][::2, ::2])
+    third = tracker.step(model, second, sequence["frames"][2])
+    assert third.frame == 2
     procs[1].kill()
     procs[1].wait()
     with pytest.raises(RuntimeError, match="exited unexpectedly"):
-        tracker.step(model, second, sequence["frames"][2])
+        tracker.step(model, third, sequence["frames"][3])
     tracker.close()
     assert all(p.poll() is not None for p in procs)
 
@@ -895,7 +902,7 @@ def _walk(shared, tmp_path_factory, **settings) -> tuple[dict, list[dict]]:
                          "gt": read_results(seq / "gt")}
     key = tuple(sorted(settings.items()))
     if settings and key not in _WALK:
-        _WALK[key] = [run(TrackerConfig(seed=seed, **settings), _WALK["clip"])
+        _WALK[key] = [run(TrackerConfig(seed=seed, ensemble=1, **settings), _WALK["clip"])
                       for seed in (0, 1, 2)]
     return _WALK["clip"], _WALK.get(key, [])
 

@@ -5,9 +5,11 @@
 
 Tracks a 640x480 synthetic sequence (rendered on the fly with :mod:`torchtrack.synth` from the
 shipped CMU clip, or the sequence folder ``--seq``) with ``Tracker.step`` + ``outputs`` per
-frame, as ``tools/track.py`` does, at the default settings and at 1024 candidates per joint.
-Frames are decoded beforehand (decoding is not the tracker's time); the first tracked frame
-is a warm-up and is not timed. Then one more pass at the default settings runs under cProfile
+frame, as ``tools/track.py`` does, at the default settings and at 1024 candidates per joint,
+and where those are an ensemble (the defaults: two members, stepped in worker processes),
+both again with one tracker (``ensemble: 1``). Frames are decoded beforehand (decoding is not
+the tracker's time); the first tracked frame is a warm-up and is not timed. Then one more
+pass of one tracker at the default settings runs under cProfile
 and prints the milliseconds per frame of the tracker's own functions (cumulative, so nested
 rows overlap) and of the operations that cost the most (self time). The profiler slows Python
 down, so its figures are shares, not speeds; the fps figures come from the unprofiled passes.
@@ -86,8 +88,21 @@ def track_pass(config, clip, ann, size, device, profile: cProfile.Profile | None
     elapsed = time.perf_counter() - t0
     if profile is not None:
         profile.disable()
+    if hasattr(tracker, "close"):
+        tracker.close()                                           # an ensemble's workers
     n = len(clip) - 2
     return n / elapsed, elapsed / n
+
+
+def _members(config, device) -> str:
+    """``"one tracker"`` or ``"ensemble of K in W worker processes"`` (as build_tracker)."""
+    from torchtrack.tracker import build_tracker
+
+    if config.ensemble == 1:
+        return "one tracker"
+    workers = build_tracker(config).workers if device.type == "cpu" else 1
+    where = f"{workers} worker processes" if workers > 1 else "this process"
+    return f"ensemble of {config.ensemble} in {where}"
 
 
 def print_profile(profile: cProfile.Profile, frames: int, top: int) -> None:
@@ -136,14 +151,22 @@ def main(argv=None) -> int:
                  f" ({torch.cuda.get_device_name(device)})")
               + f"; load average {load:.1f} on {os.cpu_count()} cores")
         results = {}
-        for label, config in (("default", base), ("1024", base.replace(candidates=1024))):
+        single = base.replace(ensemble=1)
+        passes = [("default", base), ("1024", base.replace(candidates=1024))]
+        if base.ensemble > 1:
+            passes += [("one", single), ("one 1024", single.replace(candidates=1024))]
+        for label, config in passes:
             fps, spf = track_pass(config, clip, ann, size, device)
             results[label] = fps
             print(f"{config.candidates:5d} candidates, {config.root_candidates} root candidates,"
-                  f" beam {config.beam}: {fps:6.2f} fps ({1e3 * spf:.1f} ms per frame)")
+                  f" beam {config.beam}, {_members(config, device)}: {fps:6.2f} fps "
+                  f"({1e3 * spf:.1f} ms per frame)")
         if not args.no_profile:
+            # One tracker: an ensemble's members are that tracker, in worker processes that
+            # cProfile does not see.
             profile = cProfile.Profile()
-            track_pass(base, clip, ann, size, device, profile)
+            track_pass(single, clip, ann, size, device, profile)
+            print(f"\nprofiled: one tracker ({single.candidates} candidates)")
             print_profile(profile, len(clip) - 2, args.top)
     except UserError as e:
         print(f"bench_track.py: error: {e}", file=sys.stderr)

@@ -57,7 +57,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--ensemble", type=int, metavar="K",
                    help="run K trackers (seeds seed, seed+1, ...) and write, joint by joint, "
                         "their results' mean weighted by how well each matches there: more "
-                        "accurate, K times slower (default 1, from the config)")
+                        "accurate; on the CPU the members run side by side in --workers "
+                        "processes (default 2, from the config; 1: one tracker)")
+    p.add_argument("--workers", type=int, metavar="W",
+                   help="worker processes the ensemble's members are stepped in (default 0, "
+                        "from the config: one per CPU core, up to K; 1: all in this process, "
+                        "one after another)")
     p.add_argument("--threads", type=int,
                    help="CPU threads scoring candidates (default 1; 0: one per core, up to 4; "
                         "torch's own threads are set to 1, which is faster on small batches)")
@@ -88,7 +93,7 @@ def main(argv=None) -> int:
 
         cfg = load_config(args.config, candidates=args.candidates, device=args.device,
                           smooth=args.smooth, seed=args.seed, threads=args.threads,
-                          ensemble=args.ensemble)
+                          ensemble=args.ensemble, workers=args.workers)
         summary = track_video(args.video, args.init, args.out, cfg, start=args.start,
                               end=args.end, focal_px=args.focal_px, resume=args.resume,
                               auto_init=args.auto_init, visuals=not args.no_visuals,

@@ -58,7 +58,7 @@ class TrackerConfig:
     restart_every: int = 3          # frames between those checks (a lost limb stays lost for many frames)
     foreground: bool = True         # use a static-camera background model to weight pixels
     smooth: int = 5                 # centred moving-average window applied to the output (0: off)
-    ensemble: int = 1               # trackers with seeds seed, seed+1, ... run side by side, their outputs combined joint by joint, weighted by their match scores (1: one tracker; K costs K times the time)
+    ensemble: int = 2               # trackers with seeds seed, seed+1, ... side by side, their outputs combined joint by joint, weighted by their match scores (1: one tracker; on the CPU the members run in `workers` processes at once, else K times the time)
     workers: int = 0                # processes the ensemble's members are stepped in, side by side (0: one per CPU core, up to ensemble; 1: all in this one; CPU only)
     seed: int = 0
     device: str = "cpu"
