@@ -609,11 +609,13 @@ def test_ensemble_writes_the_members_score_weighted_mean(sequence):
     np.testing.assert_allclose(together["joints3d"][:, 0], mean3d[:, 0], atol=1e-9)
 
 
-def test_ensemble_in_worker_processes_tracks_as_in_this_one(sequence):
+def test_ensemble_in_worker_processes_tracks_as_in_this_one(sequence, monkeypatch, tmp_path):
     """``workers: 2``: the members stepped in two worker processes (``torchtrack.workers``)
-    write exactly the rows and restart counts of the same ensemble stepped here; a state the
-    workers have moved on from is refused, a worker that dies is reported, and ``close``
-    ends them."""
+    write exactly the rows and restart counts of the same ensemble stepped here; where the
+    workers cannot start, a warning and the same rows from this process; a state the workers
+    have moved on from is refused, a worker that dies is reported, and ``close`` ends them."""
+    import sys
+
     from torchtrack.ensemble import EnsembleTracker
 
     frames = 6
@@ -623,6 +625,11 @@ def test_ensemble_in_worker_processes_tracks_as_in_this_one(sequence):
         np.testing.assert_array_equal(there[key], here[key])
     assert there["restarts"] == here["restarts"]
     assert there["state"].frame == frames - 1
+    with monkeypatch.context() as patch:
+        patch.setattr(sys, "executable", str(tmp_path / "no-python-here"))
+        with pytest.warns(RuntimeWarning, match="worker processes did not start"):
+            fallback = run(TINY.replace(ensemble=3, workers=2), sequence, frames)
+    np.testing.assert_array_equal(fallback["joints2d"], here["joints2d"])
 
     tracker = build_tracker(TINY.replace(ensemble=2, workers=2))
     assert isinstance(tracker, EnsembleTracker) and tracker.workers == 2

@@ -39,6 +39,7 @@ their own ways again with their own draws.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -144,11 +145,8 @@ class EnsembleTracker(nn.Module):
         self.close()
         device = torch.device(kwargs.get("device", "cpu"))
         if self.workers > 1 and device.type == "cpu":
-            from .workers import WorkerPool
-
-            self._pool = WorkerPool([[m.config for m in self.members[w::self.workers]]
-                                     for w in range(self.workers)])
-            answers = self._pool.call("initialise", frame_bgr, ann, focal_px, kwargs)
+            answers = self._start(frame_bgr, ann, focal_px, kwargs)
+        if self._pool is not None:
             bones, scale, root = answers[0][2]
             self._take(answers, 0)
             model = RemoteModel(bones, scale, root)
@@ -213,7 +211,33 @@ class EnsembleTracker(nn.Module):
         self._pool = self._remote = None
 
     def __del__(self):
-        self.close()
+        try:
+            self.close()
+        except Exception:       # noqa: BLE001 -- at interpreter exit the workers end anyway
+            pass
+
+    def _start(self, frame_bgr, ann, focal_px: float, kwargs: dict) -> list | None:
+        """Start the workers and initialise the members there; where the workers cannot
+        start (no ``sys.executable`` to run, an embedding interpreter), warn and leave the
+        members in this process (``None``). A user's error is raised as it is."""
+        from .errors import UserError
+        from .workers import WorkerPool
+
+        try:
+            self._pool = WorkerPool([[m.config for m in self.members[w::self.workers]]
+                                     for w in range(self.workers)])
+            return self._pool.call("initialise", frame_bgr, ann, focal_px, kwargs)
+        except UserError:
+            self.close()
+            raise
+        except (OSError, RuntimeError, ValueError) as e:
+            self.close()
+            self.workers = 1
+            detail = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            warnings.warn(f"the ensemble's worker processes did not start ({detail}); its "
+                          f"members run one after another in this process", RuntimeWarning,
+                          stacklevel=3)
+            return None
 
     # The members in worker processes: their answers kept in member order.
 
