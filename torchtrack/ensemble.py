@@ -30,7 +30,7 @@ frames 7.8% -> 6.2%, PA-MPJPE 97.3 -> 92.0 mm (the per-coordinate median: 8.65 p
 
 Two members are the default (twentieth session): on the CPU they are stepped in two worker
 processes at once (``workers``, :mod:`torchtrack.workers`), which on a 2-core machine costs
-about a tenth of one tracker's speed (``bench_track.py``: 7.2 against 8.3 fps; in this one
+little of one tracker's speed (``bench_track.py``, quiet: 8.18 against 8.34 fps; in this one
 process 4.3) for the two members' mean error: 9.26 -> 8.41 px on the protocol above, combined
 after the fact from the single tracker's seeds 0-5 in pairs.
 
