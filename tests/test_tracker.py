@@ -654,6 +654,23 @@ def test_ensemble_in_worker_processes_tracks_as_in_this_one(sequence, monkeypatc
     assert all(p.poll() is not None for p in procs)
 
 
+def test_ensemble_workers_follow_the_cores_this_process_may_use(monkeypatch):
+    """``workers: 0``: one worker per core the process may run on (its affinity, as under
+    ``taskset``), at most one per member; the GPU, or ``workers: 1``, keeps them here."""
+    import os
+
+    from torchtrack.ensemble import EnsembleTracker
+
+    for cores, ensemble, expected in ((1, 2, 1), (2, 2, 2), (4, 3, 3), (4, 2, 2)):
+        monkeypatch.setattr(os, "sched_getaffinity", lambda pid, n=cores: set(range(n)),
+                            raising=False)
+        tracker = build_tracker(TrackerConfig(ensemble=ensemble))
+        assert isinstance(tracker, EnsembleTracker) and tracker.workers == expected
+    assert build_tracker(TrackerConfig(ensemble=2, workers=1)).workers == 1
+    assert build_tracker(TrackerConfig(ensemble=2, device="cuda")).workers == 1
+    assert not isinstance(build_tracker(TrackerConfig(ensemble=1)), EnsembleTracker)
+
+
 def _zoomed(frame: np.ndarray, centre, m: float) -> np.ndarray:
     """``frame`` zoomed by ``m`` about the pixel ``centre`` (a body ``1 / m`` as far away)."""
     import cv2

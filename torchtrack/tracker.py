@@ -1545,13 +1545,22 @@ def build_tracker(config: TrackerConfig | None = None):
 
         members = [config.replace(seed=config.seed + m, ensemble=1)
                    for m in range(config.ensemble)]
-        workers = config.workers or min(config.ensemble, os.cpu_count() or 1)
+        workers = config.workers or min(config.ensemble, usable_cores())
         if torch.device(config.device).type != "cpu":
             workers = 1
         executor = _executor(config)                # one pool for the members in this process
         return EnsembleTracker([single_tracker(c, executor) for c in members],
                                workers=min(workers, config.ensemble))
     return single_tracker(config, _executor(config))
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity where the system tells it, as
+    under ``taskset``; else all of them)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def single_tracker(config: TrackerConfig, executor: Executor | None = None) -> Tracker:
