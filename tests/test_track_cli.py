@@ -420,6 +420,54 @@ def test_ctrl_c_keeps_rows_and_resume_continues(clip, tmp_path, capsys, monkeypa
         assert after[name][:8] == kept[name]
 
 
+def test_a_real_ctrl_c_ends_the_command_and_its_workers(clip, tmp_path):
+    """A terminal's Ctrl-C (SIGINT to the whole process group) while the default ensemble's
+    members run in their worker processes: exit status 130, the rows so far on disk and
+    ``track.json`` saying so, and no worker process left behind."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    images = tmp_path / "long"
+    images.mkdir()
+    frames = sorted(clip["images"].iterdir())
+    for k in range(400):                       # the clip there and back, over and over
+        lap, i = divmod(k, len(frames))
+        shutil.copy(frames[i if lap % 2 == 0 else len(frames) - 1 - i], images / f"{k:04d}.png")
+    out = tmp_path / "out"
+    tool = Path(__file__).resolve().parents[1] / "tools" / "track.py"
+    proc = subprocess.Popen([sys.executable, str(tool), str(images), "--init",
+                             str(clip["init"]), "--out", str(out), "--config",
+                             str(clip["config"]), "--quiet", "--no-visuals"],
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    rows = out / "joints2d.csv"
+    children: set = set()
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        task = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")
+        if task.exists():
+            children |= {int(c) for c in task.read_text().split()}
+        if rows.exists() and len(rows.read_text().splitlines()) > 5:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.stderr.read()
+    os.killpg(proc.pid, signal.SIGINT)
+    status = proc.wait(timeout=60)
+    err = proc.stderr.read()
+    assert status == 130, err
+    assert "continue with --resume" in err and "Traceback" not in err
+    meta = json.loads((out / "track.json").read_text())
+    assert meta["status"] == "interrupted"
+    assert len(read_results(out).frames) == meta["last_frame"] + 1 >= 5
+    if Path("/proc").is_dir():                  # Linux: the workers were its children
+        assert len(children) == (2 if tracker_mod.usable_cores() >= 2 else 0)
+        time.sleep(2.0)
+        assert not [c for c in children if Path(f"/proc/{c}").exists()], "workers left"
+
+
 def test_start_after_the_annotation_tracks_through_and_resumes(clip, reference, tmp_path):
     """--start 3: frames 1-2 are tracked, not written; the rows are the whole run's rows."""
     out = tmp_path / "out"

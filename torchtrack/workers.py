@@ -151,8 +151,11 @@ def _serve(stdin, stdout) -> None:
             except Exception:           # noqa: BLE001 -- an exception that cannot travel
                 e = RuntimeError(text)
             answer = ("error", e, text)
-        pickle.dump(answer, stdout, protocol=pickle.HIGHEST_PROTOCOL)
-        stdout.flush()
+        try:
+            pickle.dump(answer, stdout, protocol=pickle.HIGHEST_PROTOCOL)
+            stdout.flush()
+        except OSError:                 # the parent is gone (killed): nothing to answer
+            return
 
 
 def main() -> None:
