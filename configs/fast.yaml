@@ -9,8 +9,12 @@
 # 11.51 px against 11.31 px on that protocol.
 # Much of a frame's time is the fixed cost of its scoring rounds, so halving the candidates
 # again gains little.
+# Twentieth session (the defaults now two trackers in two worker processes; this file one):
+# 12.95 fps against 8.18 at the defaults (one default tracker 8.34); on the protocol (6 clips x
+# 6 seeds) 9.97 px against 8.41 for the defaults' pair and 9.26 for one default tracker. With
+# `ensemble: 2` as well: 10.72 fps, 8.93 px.
 
 candidates: 128
 root_candidates: 128
 eval_pixels: 128
-ensemble: 1             # one tracker (the defaults' two run in two worker processes: on 2 cores about as fast, 0.85 px better)
+ensemble: 1             # one tracker (the defaults run two, in two worker processes)
