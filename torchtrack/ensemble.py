@@ -143,10 +143,10 @@ class EnsembleTracker(nn.Module):
     def initialise(self, frame_bgr: np.ndarray, ann, focal_px: float, **kwargs
                    ) -> tuple[EnsembleModel, EnsembleState]:
         self.close()
-        device = torch.device(kwargs.get("device", "cpu"))
-        if self.workers > 1 and device.type == "cpu":
+        answers = None
+        if self.workers > 1 and torch.device(kwargs.get("device", "cpu")).type == "cpu":
             answers = self._start(frame_bgr, ann, focal_px, kwargs)
-        if self._pool is not None:
+        if answers is not None:
             bones, scale, root = answers[0][2]
             self._take(answers, 0)
             model = RemoteModel(bones, scale, root)
