@@ -385,6 +385,7 @@ def test_ensemble_resumes_without_writing_twice(clip, tmp_path):
         assert after[name][:7] == first[name]
     meta = json.loads((out / "track.json").read_text())
     assert meta["config"]["ensemble"] == 2 and meta["resumed_from"] == 6
+    assert meta["processes"] == min(2, tracker_mod.usable_cores())
     assert meta["status"] == "complete" and set(meta["restarts"]) == {"arms", "legs"}
     res = read_results(out)
     assert np.isfinite(res.joints2d).all() and np.isfinite(res.angles_deg).all()

@@ -636,7 +636,7 @@ def test_ensemble_in_worker_processes_tracks_as_in_this_one(sequence, monkeypatc
     focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], TINY)
     model, first = tracker.initialise(sequence["frames"][0], sequence["ann"], focal)
     procs = list(tracker._pool.procs)
-    assert len(procs) == 2 and all(p.poll() is None for p in procs)
+    assert len(procs) == 2 and all(p.poll() is None for p in procs) and tracker.processes == 2
     second = tracker.step(model, first, sequence["frames"][1])
     with pytest.raises(ValueError, match="moved on"):
         tracker.step(model, first, sequence["frames"][1])
@@ -651,7 +651,7 @@ def test_ensemble_in_worker_processes_tracks_as_in_this_one(sequence, monkeypatc
     with pytest.raises(RuntimeError, match="exited unexpectedly"):
         tracker.step(model, third, sequence["frames"][3])
     tracker.close()
-    assert all(p.poll() is not None for p in procs)
+    assert all(p.poll() is not None for p in procs) and tracker.processes == 1
 
 
 def test_ensemble_workers_follow_the_cores_this_process_may_use(monkeypatch):

@@ -128,6 +128,11 @@ class EnsembleTracker(nn.Module):
         self._remote = None     # (version, member rows in member order, restarts)
 
     @property
+    def processes(self) -> int:
+        """The worker processes stepping the members now (1: none, all in this one)."""
+        return len(self._pool.procs) if self._pool is not None else 1
+
+    @property
     def restarts(self) -> dict:
         """The members' restart counts, summed (``Tracker.restarts``'s layout)."""
         counts = (self._remote[2] if self._pool is not None

@@ -437,6 +437,7 @@ def track_video(video: str | os.PathLike, init: str | os.PathLike | Annotation |
         "image_size": list(reader.size),
         "config": config.to_dict(),
         "device": str(device),
+        "processes": int(getattr(tracker, "processes", 1)),
         "focal_px": float(focal), "focal_source": focal_source, "k": 1.0 / float(focal),
         "principal_px": [float(x) for x in ann.principal_px],
         "height_m": float(ann.height_m),
