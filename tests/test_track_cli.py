@@ -421,6 +421,19 @@ def test_ctrl_c_keeps_rows_and_resume_continues(clip, tmp_path, capsys, monkeypa
         assert after[name][:8] == kept[name]
 
 
+def test_python_warnings_are_one_line_on_the_command_line(capsys):
+    """The command prints a fallback the tracker takes (a Python warning, such as the
+    ensemble's workers not starting) as its other warnings: one ``warning:`` line."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        track_cli.one_line_warnings()
+        warnings.warn("the ensemble's worker processes did not start (x)", RuntimeWarning)
+    assert capsys.readouterr().err == ("warning: the ensemble's worker processes did not "
+                                       "start (x)\n")
+
+
 def test_a_real_ctrl_c_ends_the_command_and_its_workers(clip, tmp_path):
     """A terminal's Ctrl-C (SIGINT to the whole process group) while the default ensemble's
     members run in their worker processes: exit status 130, the rows so far on disk and

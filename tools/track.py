@@ -109,5 +109,17 @@ def main(argv=None) -> int:
     return 0
 
 
+def one_line_warnings() -> None:
+    """Python warnings as this command's other warnings: one ``warning: ...`` line on stderr
+    (a fallback the tracker takes, such as its ensemble's workers not starting)."""
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"warning: {message}", file=sys.stderr if file is None else file)
+
+    warnings.showwarning = show
+
+
 if __name__ == "__main__":
+    one_line_warnings()
     sys.exit(main())
