@@ -1548,10 +1548,10 @@ def build_tracker(config: TrackerConfig | None = None):
         workers = config.workers or min(config.ensemble, usable_cores())
         if torch.device(config.device).type != "cpu":
             workers = 1
-        executor = _executor(config)                # one pool for the members in this process
+        executor = scoring_executor(config)         # one pool for the members in this process
         return EnsembleTracker([single_tracker(c, executor) for c in members],
                                workers=min(workers, config.ensemble))
-    return single_tracker(config, _executor(config))
+    return single_tracker(config, scoring_executor(config))
 
 
 def usable_cores() -> int:
@@ -1572,7 +1572,7 @@ def single_tracker(config: TrackerConfig, executor: Executor | None = None) -> T
     return Tracker(config, SkeletonFK(), HistogramBhattacharyya(), executor)
 
 
-def _executor(config: TrackerConfig) -> Executor | None:
+def scoring_executor(config: TrackerConfig) -> Executor | None:
     """The pool of ``config.threads`` scoring threads, or None for one (or off the CPU)."""
     if torch.device(config.device).type != "cpu":
         return None

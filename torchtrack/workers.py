@@ -22,6 +22,7 @@ import signal
 import subprocess
 import sys
 import traceback
+from dataclasses import replace
 from pathlib import Path
 
 _ROOT = str(Path(__file__).resolve().parents[1])
@@ -103,11 +104,11 @@ def _serve(stdin, stdout) -> None:
     """The worker's loop (module docstring): build the members, then answer commands."""
     import torch
 
-    from .tracker import _executor, single_tracker
+    from .tracker import scoring_executor, single_tracker
 
     torch.set_num_threads(1)
     configs = pickle.load(stdin)
-    executor = _executor(configs[0])
+    executor = scoring_executor(configs[0])
     trackers = [single_tracker(config, executor) for config in configs]
     models: list = []
     states: list = []
@@ -127,16 +128,13 @@ def _serve(stdin, stdout) -> None:
                 pairs = [t.initialise(frame, ann, focal_px, **kwargs) for t in trackers]
                 models[:] = [m for m, _ in pairs]
                 states[:] = [s for _, s in pairs]
-                first = models[0], states[0]
-                result = report() + ((first[0].bone_lengths.cpu(), first[0].root_scale,
-                                      first[1].rot[0].cpu()),)
+                result = report() + ((models[0].bone_lengths.cpu(), models[0].root_scale,
+                                      states[0].rot[0].cpu()),)
             elif command == "restore":
                 states[:] = [t.restore(m, s, args[0]) for t, m, s in
                              zip(trackers, models, states)]
                 result = report()
             elif command == "step":
-                from dataclasses import replace
-
                 frame, index = args
                 states[:] = [t.step(m, replace(s, frame=index), frame) for t, m, s in
                              zip(trackers, models, states)]
