@@ -218,3 +218,21 @@ def test_yaw_error_splits_frontal_and_turned_frames(tmp_path, capsys):
     assert png.stat().st_size > 1000
     assert yaw_error.main([str(tmp_path / "suite"), str(tmp_path / "nothing")]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_run_suite_tracker_lists(tmp_path, capsys):
+    assert run_suite.tracker_list("all") == ["3d", "2d", "mediapipe"]
+    assert run_suite.tracker_list("mediapipe,both,2d") == ["mediapipe", "3d", "2d"]
+    suite = make_suite(tmp_path / "suite", names=("walk",), F=4, video=False)
+    out = tmp_path / "runs"
+    gt = read_results(suite / "walk" / "gt")
+    write_results(out / "2d" / "walk", gt.joints2d)
+    write_results(out / "mediapipe" / "walk", gt.joints2d + np.array([3.0, 4.0]))
+    assert run_suite.main([str(suite), "--tracker", "2d,mediapipe", "--out", str(out),
+                           "--eval-only", "--no-plots"]) == 0
+    row = json.loads((out / "table.json").read_text())["rows"][0]
+    assert row["2d"]["err2d_mean_px"] == 0
+    assert row["mediapipe"]["err2d_mean_px"] == pytest.approx(5, abs=1e-4)
+    assert "mean px mediapipe" in capsys.readouterr().out
+    assert run_suite.main([str(suite), "--tracker", "3d,openpose", "--out", str(out)]) == 2
+    assert "'openpose' is not one of 3d, 2d, mediapipe, both, all" in capsys.readouterr().err

@@ -1,14 +1,16 @@
 #!/usr/bin/env python
 """Run a tracker on every sequence of a suite, score each, and print one table.
 
-    python tools/run_suite.py SUITE_DIR --tracker {3d,2d,both} [--out DIR] [--only NAMES]
-                              [--2d-args "..."] [--3d-args "..."] [--threads N]
-                              [extra tracker args]
+    python tools/run_suite.py SUITE_DIR --tracker {3d,2d,mediapipe,both,all} [--out DIR]
+                              [--only NAMES] [--2d-args "..."] [--3d-args "..."]
+                              [--mediapipe-args "..."] [--threads N] [extra tracker args]
 
 SUITE_DIR holds one SEQ folder per sequence (docs/CONTRACTS.md) and suite.json listing them.
 3d runs ``tools/track.py SEQ/video.mp4 --init SEQ/INIT.json --out OUT``, 2d runs
-``tools/track2d.py`` the same way. Arguments this tool does not know are passed to every
-tracker (e.g. ``--end 60 --seed 1``); ``--2d-args``/``--3d-args`` go to one only.
+``tools/track2d.py`` the same way, mediapipe ``tools/track_mediapipe.py`` (a learned pose
+estimator, the autoinit extra); ``--tracker`` also takes a comma-separated list, ``both`` is
+3d,2d and ``all`` all three. Arguments this tool does not know are passed to every tracker
+(e.g. ``--end 60``); ``--2d-args``/``--3d-args``/``--mediapipe-args`` go to one only.
 
 Each run's results, its scores (eval.json) and its error plot (error.png) land in
 OUT/<tracker>/<sequence>/; the table is printed and written as OUT/table.md and OUT/table.json.
@@ -36,7 +38,9 @@ from torchtrack.errors import UserError  # noqa: E402
 from torchtrack.metrics import (  # noqa: E402
     evaluate, plot_errors, read_ground_truth, read_prediction)
 
-TRACKERS = {"3d": TOOLS / "track.py", "2d": TOOLS / "track2d.py"}
+TRACKERS = {"3d": TOOLS / "track.py", "2d": TOOLS / "track2d.py",
+            "mediapipe": TOOLS / "track_mediapipe.py"}
+GROUPS = {"both": ("3d", "2d"), "all": ("3d", "2d", "mediapipe")}
 # (key in the scores, column title, format); lost is a share, shown in per cent.
 COLUMNS = (
     ("err2d_mean_px", "mean px", "{:.1f}"),
@@ -53,11 +57,14 @@ COLUMNS = (
 def parse_args(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("suite", help="suite folder (SEQ folders and suite.json)")
-    p.add_argument("--tracker", required=True, choices=("3d", "2d", "both"))
+    p.add_argument("--tracker", required=True,
+                   help="3d, 2d, mediapipe, both (3d,2d), all, or a comma-separated list")
     p.add_argument("--out", help="where runs and the table go (default: runs/<suite name>)")
     p.add_argument("--only", help="comma-separated sequence names to run (default: all)")
     p.add_argument("--2d-args", dest="args2d", default="", help="arguments for track2d.py only")
     p.add_argument("--3d-args", dest="args3d", default="", help="arguments for track.py only")
+    p.add_argument("--mediapipe-args", dest="args_mp", default="",
+                   help="arguments for track_mediapipe.py only")
     p.add_argument("--start", type=int, help="first frame to track (passed to the trackers)")
     p.add_argument("--end", type=int, help="frame to stop before (passed to the trackers)")
     p.add_argument("--threads", type=int, default=1,
@@ -67,6 +74,19 @@ def parse_args(argv):
     p.add_argument("--eval-only", action="store_true",
                    help="score the results already in OUT instead of running the trackers")
     return p.parse_known_args(argv)
+
+
+def tracker_list(spec: str) -> list[str]:
+    """``--tracker``'s value as tracker names: one, a group (both, all) or a comma list."""
+    names: list[str] = []
+    for part in (p.strip() for p in spec.split(",")):
+        for name in GROUPS.get(part, (part,)):
+            if name not in TRACKERS:
+                raise UserError(f"--tracker {part!r} is not one of "
+                                f"{', '.join([*TRACKERS, *GROUPS])}")
+            if name not in names:
+                names.append(name)
+    return names
 
 
 def list_sequences(suite: Path) -> list[str]:
@@ -217,14 +237,15 @@ def main(argv=None) -> int:
             names = [n for n in names if n in wanted]
         if args.threads < 1:
             raise UserError("--threads must be at least 1")
-        trackers = ["3d", "2d"] if args.tracker == "both" else [args.tracker]
+        trackers = tracker_list(args.tracker)
         if "3d" in trackers and not TRACKERS["3d"].exists() and not args.eval_only:
             msg = f"the 3D tracker {TRACKERS['3d']} does not exist (yet)"
             if args.tracker == "3d":
                 raise UserError(msg)
             print(f"run_suite: {msg}; its columns stay empty", file=sys.stderr)
         out = Path(args.out) if args.out else Path("runs") / suite.resolve().name
-        own = {"2d": shlex.split(args.args2d), "3d": shlex.split(args.args3d)}
+        own = {"2d": shlex.split(args.args2d), "3d": shlex.split(args.args3d),
+               "mediapipe": shlex.split(args.args_mp)}
         frame_args = [*(["--start", str(args.start)] if args.start is not None else []),
                       *(["--end", str(args.end)] if args.end is not None else [])]
         rows = []
@@ -266,7 +287,8 @@ def main(argv=None) -> int:
             + text + "\n")
         (out / "table.json").write_text(json.dumps(
             {"suite": str(suite), "trackers": trackers, "extra_args": extra,
-             "args2d": own["2d"], "args3d": own["3d"], "rows": rows_all},
+             "args2d": own["2d"], "args3d": own["3d"], "args_mediapipe": own["mediapipe"],
+             "rows": rows_all},
             indent=2, allow_nan=False, default=str) + "\n")
         for r in rows:
             for t in trackers:

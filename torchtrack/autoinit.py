@@ -45,8 +45,9 @@ from .errors import UserError
 from .skeleton import BONE_FRACTIONS, JOINT_INDEX, JOINTS
 
 MEDIAPIPE_VERSION = "0.10.14"
-INSTALL_HINT = ("auto-init needs the autoinit extra: pip install 'torchtrack[autoinit]' "
-                f"&& pip install --no-deps mediapipe=={MEDIAPIPE_VERSION}")
+INSTALL_RECIPE = ("pip install 'torchtrack[autoinit]' "
+                  f"&& pip install --no-deps mediapipe=={MEDIAPIPE_VERSION}")
+INSTALL_HINT = f"auto-init needs the autoinit extra: {INSTALL_RECIPE}"
 
 # MediaPipe Pose landmark indices.
 MP_NOSE = 0
@@ -97,23 +98,52 @@ def detect_landmarks(frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         UserError: MediaPipe is not installed, or no person was found.
     """
     frame_bgr = _check_frame(frame_bgr)
+    with open_pose(static=True) as pose:
+        found = pose_landmarks(pose, frame_bgr)
+    if found is None:
+        raise UserError("auto-init found no person in the frame: mark the joints by hand")
+    return found[0], found[1]
+
+
+@contextlib.contextmanager
+def open_pose(static: bool):
+    """MediaPipe's Pose solution (full model), quiet: ``static`` detects afresh on every
+    image (a photo); otherwise it follows the person from frame to frame (a video)."""
     mp_pose = _load_pose_module()
+    with _quiet_stderr(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # protobuf's deprecation, inside MediaPipe
+        pose = mp_pose.Pose(static_image_mode=static, model_complexity=1,
+                            enable_segmentation=False, min_detection_confidence=0.5)
+    try:
+        yield pose
+    finally:
+        with _quiet_stderr():
+            pose.close()
+
+
+def pose_landmarks(pose, frame_bgr: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """One image through an :func:`open_pose` solution.
+
+    Returns:
+        ``(landmarks_uv (33, 2), visibility (33,), world (33, 3))``, or None where it found no
+        person: pixels (this module's convention), MediaPipe's visibility in [0, 1], and its
+        world landmarks (metres, origin between the hips, axes along the camera's).
+    """
     import cv2
 
     h, w = frame_bgr.shape[:2]
-    rgb = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
     with _quiet_stderr(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # protobuf's deprecation, inside MediaPipe
-        with mp_pose.Pose(static_image_mode=True, model_complexity=1,
-                          enable_segmentation=False, min_detection_confidence=0.5) as pose:
-            result = pose.process(rgb)
+        warnings.simplefilter("ignore", UserWarning)
+        result = pose.process(cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB))
     if result.pose_landmarks is None:
-        raise UserError("auto-init found no person in the frame: mark the joints by hand")
+        return None
     lm = result.pose_landmarks.landmark
     xy = np.array([[p.x, p.y] for p in lm], dtype=np.float64)  # (33, 2) normalised
-    landmarks_uv = xy * np.array([w, h], dtype=np.float64) - 0.5
     visibility = np.array([p.visibility for p in lm], dtype=np.float64)
-    return landmarks_uv, visibility
+    world = np.array([[p.x, p.y, p.z] for p in result.pose_world_landmarks.landmark],
+                     dtype=np.float64)
+    return xy * np.array([w, h], dtype=np.float64) - 0.5, visibility, world
 
 
 def landmarks_to_joints(landmarks_uv: np.ndarray, visibility: np.ndarray | None = None
@@ -121,17 +151,18 @@ def landmarks_to_joints(landmarks_uv: np.ndarray, visibility: np.ndarray | None 
     """Map MediaPipe's 33 landmarks to our 16 joints (see the module docstring).
 
     Args:
-        landmarks_uv: ``(33, 2)`` pixels.
+        landmarks_uv: ``(33, 2)`` pixels, or ``(33, 3)`` points (its world landmarks: the
+            same construction, in 3D).
         visibility: ``(33,)`` in [0, 1], or None (all sure).
 
     Returns:
-        ``(16, 2)`` pixels, in ``JOINTS`` order.
+        ``(16, 2)`` pixels (or ``(16, 3)``), in ``JOINTS`` order.
     """
     lm = np.asarray(landmarks_uv, dtype=np.float64)
-    if lm.shape != (33, 2):
-        raise UserError(f"landmarks_uv must have shape (33, 2), got {lm.shape}")
+    if lm.ndim != 2 or lm.shape[0] != 33 or lm.shape[1] not in (2, 3):
+        raise UserError(f"landmarks_uv must have shape (33, 2) or (33, 3), got {lm.shape}")
     vis = np.ones(33) if visibility is None else np.asarray(visibility, dtype=np.float64)
-    joints = np.zeros((len(JOINTS), 2))
+    joints = np.zeros((len(JOINTS), lm.shape[1]))
     for name, k in MP_LIMBS.items():
         joints[JOINT_INDEX[name]] = lm[k]
     pelvis = 0.5 * (lm[MP_LIMBS["r_hip"]] + lm[MP_LIMBS["l_hip"]])
@@ -329,5 +360,6 @@ def _check_frame(frame_bgr: object) -> np.ndarray:
 
 
 __all__ = ["detect_init", "write_auto_init", "auto_init_for_video", "detect_joints",
-           "detect_landmarks", "face_the_camera", "landmarks_to_joints",
-           "joint_visibility", "available", "INSTALL_HINT"]
+           "detect_landmarks", "face_the_camera", "landmarks_to_joints", "open_pose",
+           "pose_landmarks",
+           "joint_visibility", "available", "INSTALL_HINT", "INSTALL_RECIPE"]
