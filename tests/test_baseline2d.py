@@ -166,3 +166,16 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path):
                            "--out", str(tmp_path / "out")], capture_output=True, text=True)
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "nope.mp4" in proc.stderr
+
+
+def test_frame_range():
+    from torchtrack.baseline2d import frame_range
+
+    assert frame_range(2, 10, None, None) == (2, 10)
+    assert frame_range(2, 10, 4, 99) == (4, 10)
+    for args, message in (((10, 10, None, None), "annotates frame 10, but the video has 10"),
+                          ((2, 10, 1, None), "--start 1 is before the annotated frame 2"),
+                          ((2, 10, 12, None), "--start 12 is past the video's last frame (9)"),
+                          ((2, 10, 5, 5), "--end 5 leaves no frames after --start 5")):
+        with pytest.raises(UserError, match=message.replace("(", r"\(").replace(")", r"\)")):
+            frame_range(*args)

@@ -288,6 +288,23 @@ def read_init(path: str | os.PathLike, image_size: tuple[int, int]) -> tuple[int
     return int(ann.frame), np.array(ann.joints_uv, float), np.array(ann.widths_px, float)
 
 
+def frame_range(first: int, frames: int, start: int | None, end: int | None
+                ) -> tuple[int, int]:
+    """The frames a baseline writes, ``start <= frame < end``, checked: from the annotated
+    frame ``first`` (default) to the video's end ``frames`` (default, and at most)."""
+    if not 0 <= first < frames:
+        raise UserError(f"INIT.json annotates frame {first}, but the video has {frames} frames")
+    start = first if start is None else int(start)
+    end = frames if end is None else min(int(end), frames)
+    if start < first:
+        raise UserError(f"--start {start} is before the annotated frame {first}")
+    if start >= frames:
+        raise UserError(f"--start {start} is past the video's last frame ({frames - 1})")
+    if end <= start:
+        raise UserError(f"--end {end} leaves no frames after --start {start}")
+    return start, end
+
+
 @dataclass
 class Baseline2DRun:
     """What :func:`track_video` did."""
@@ -311,15 +328,7 @@ def track_video(video: str | os.PathLike, init: str | os.PathLike, outdir: str |
     """
     reader = VideoReader(video)
     first, joints, widths = read_init(init, reader.size)
-    n = len(reader)
-    if not 0 <= first < n:
-        raise UserError(f"INIT.json annotates frame {first}, but the video has {n} frames")
-    start = first if start is None else int(start)
-    end = n if end is None else min(int(end), n)
-    if start < first:
-        raise UserError(f"--start {start} is before the annotated frame {first}")
-    if end <= start:
-        raise UserError(f"--end {end} leaves no frames after --start {start}")
+    start, end = frame_range(first, len(reader), start, end)
     if config.particles < 1:
         raise UserError("--particles must be at least 1")
     gen = torch.Generator(device=device).manual_seed(int(seed))

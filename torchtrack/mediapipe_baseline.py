@@ -35,7 +35,7 @@ import numpy as np
 from .annotation import load_init
 from .autoinit import (INSTALL_RECIPE, MEDIAPIPE_VERSION, SIDE_SWAP, available,
                        joint_visibility, landmarks_to_joints, open_pose, pose_landmarks)
-from .baseline2d import Baseline2DRun
+from .baseline2d import Baseline2DRun, frame_range
 from .config import TrackerConfig
 from .errors import UserError
 from .results import ResultsWriter
@@ -100,15 +100,8 @@ def track_video_mediapipe(video: str | os.PathLike, init: str | os.PathLike,
         raise UserError(f"--sides must be one of {', '.join(SIDES)}, got {sides!r}")
     reader = VideoReader(video)
     ann = load_init(init, reader.size)
-    first, n = int(ann.frame), len(reader)
-    if not 0 <= first < n:
-        raise UserError(f"INIT.json annotates frame {first}, but the video has {n} frames")
-    start = first if start is None else int(start)
-    end = n if end is None else min(int(end), n)
-    if start < first:
-        raise UserError(f"--start {start} is before the annotated frame {first}")
-    if end <= start:
-        raise UserError(f"--end {end} leaves no frames after --start {start}")
+    first = int(ann.frame)
+    start, end = frame_range(first, len(reader), start, end)
     if not available():
         raise UserError(f"the MediaPipe baseline needs the autoinit extra: {INSTALL_RECIPE}")
     focal, focal_source = focal_from_annotation(ann, reader.size, TrackerConfig())
