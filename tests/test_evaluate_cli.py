@@ -234,5 +234,14 @@ def test_run_suite_tracker_lists(tmp_path, capsys):
     assert row["2d"]["err2d_mean_px"] == 0
     assert row["mediapipe"]["err2d_mean_px"] == pytest.approx(5, abs=1e-4)
     assert "mean px mediapipe" in capsys.readouterr().out
+    # Labelled with the sides exchanged, the joints are found as well with --free-sides.
+    from torchtrack.skeleton import SIDE_SWAP
+    write_results(out / "mediapipe" / "walk", gt.joints2d[:, list(SIDE_SWAP)] + [3.0, 4.0])
+    assert run_suite.main([str(suite), "--tracker", "mediapipe", "--out", str(out),
+                           "--eval-only", "--no-plots", "--free-sides"]) == 0
+    free = json.loads((out / "table_free_sides.json").read_text())["rows"][0]["mediapipe"]
+    assert free["err2d_mean_px"] == pytest.approx(5, abs=1e-4)
+    assert (out / "mediapipe" / "walk" / "eval_free_sides.json").exists()
+    assert json.loads((out / "table.json").read_text())["rows"][0]["2d"]["err2d_mean_px"] == 0
     assert run_suite.main([str(suite), "--tracker", "3d,openpose", "--out", str(out)]) == 2
     assert "'openpose' is not one of 3d, 2d, mediapipe, both, all" in capsys.readouterr().err

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from torchtrack.autoinit import SIDE_SWAP, SPINE_FRACTION
+from torchtrack.autoinit import SPINE_FRACTION
 from torchtrack.errors import UserError
-from torchtrack.mediapipe_baseline import place_in_camera, swap_is_nearer, track_video_mediapipe
+from torchtrack.mediapipe_baseline import place_in_camera, track_video_mediapipe
 from torchtrack.results import read_results
-from torchtrack.skeleton import JOINT_INDEX, JOINTS
+from torchtrack.skeleton import JOINT_INDEX, JOINTS, SIDE_SWAP
 
 ROOT = Path(__file__).resolve().parents[1]
 PHOTO = "060754485.jpg"  # MPII: a man standing, facing the camera, arms near the body
@@ -32,13 +32,6 @@ def test_place_in_camera_inverts_a_scaled_orthographic_camera():
     world = joints - joints[JOINT_INDEX["pelvis"]] + [3.0, -1.0, 7.0]  # any origin
     np.testing.assert_allclose(place_in_camera(world, uv, f, c), joints, atol=1e-9)
     assert np.isnan(place_in_camera(world * [-1, -1, 1], uv, f, c)).all()  # no positive scale
-
-
-def test_swap_is_nearer():
-    rng = np.random.default_rng(1)
-    joints = rng.uniform(0, 100, (16, 2))
-    assert not swap_is_nearer(joints, joints + 1.0)
-    assert swap_is_nearer(joints[list(SIDE_SWAP)], joints + 1.0)
 
 
 @pytest.fixture

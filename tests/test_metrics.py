@@ -153,3 +153,23 @@ def test_to_dict_is_strict_json():
     back = json.loads(text)
     assert back["per_joint"]["pelvis"]["err2d_mean_px"] is None
     assert back["mpjpe_mm"] is None and "err2d" not in back
+
+
+def test_free_sides_scores_each_frame_with_the_nearer_labelling():
+    from torchtrack.metrics import nearer_sides
+    from torchtrack.skeleton import SIDE_SWAP
+
+    gt = make_gt()
+    swap = np.arange(20) % 3 == 0                       # every third frame mislabelled
+    j2 = np.where(swap[:, None, None], gt.joints2d[:, list(SIDE_SWAP)], gt.joints2d) + 1.0
+    j3 = np.where(swap[:, None, None], gt.joints3d[:, list(SIDE_SWAP)], gt.joints3d)
+    np.testing.assert_array_equal(nearer_sides(j2, gt.joints2d), swap)
+    j2[4, 5] = np.nan                                    # a missing joint compares the rest
+    assert not nearer_sides(j2[4], gt.joints2d[4])
+    assert not nearer_sides(np.full((16, 2), np.nan), gt.joints2d[0])
+    pred = with_values(gt, j2=j2, j3=j3)
+    plain, free = evaluate(gt, pred), evaluate(gt, pred, free_sides=True)
+    assert plain.err2d_mean_px > 10 and plain.lost > 0.3
+    assert free.err2d_mean_px == pytest.approx(np.sqrt(2))
+    assert free.lost == pytest.approx(1 / 20)           # frame 4's missing joint: lost
+    assert free.mpjpe_mm == pytest.approx(0, abs=1e-9)

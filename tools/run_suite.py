@@ -14,6 +14,10 @@ estimator, the autoinit extra); ``--tracker`` also takes a comma-separated list,
 
 Each run's results, its scores (eval.json) and its error plot (error.png) land in
 OUT/<tracker>/<sequence>/; the table is printed and written as OUT/table.md and OUT/table.json.
+``--free-sides`` scores each frame with its left and right as labelled or exchanged, whichever
+is nearer the truth (eval_free_sides.json, error_free_sides.png): how well the joints are found
+whatever sides they are given, a diagnostic for trackers that confuse the sides (its tables
+are OUT/table_free_sides.md and .json).
 Frames are scored from the one after the annotated frame (or --start) to --end (or the end of
 the sequence); frames a tracker did not write count as lost. Exit
 status 2 on a user error; a sequence whose tracker fails is reported in the table and the
@@ -71,6 +75,10 @@ def parse_args(argv):
                    help="CPU threads per tracker run (OMP_NUM_THREADS; default 1: on a busy "
                         "machine more threads contend and can run 20x slower)")
     p.add_argument("--no-plots", action="store_true", help="skip the error plots (faster)")
+    p.add_argument("--free-sides", action="store_true",
+                   help="score each frame with left and right as labelled or exchanged, "
+                        "whichever is nearer the truth (a diagnostic: the joints found, "
+                        "whatever their sides)")
     p.add_argument("--eval-only", action="store_true",
                    help="score the results already in OUT instead of running the trackers")
     return p.parse_known_args(argv)
@@ -140,7 +148,8 @@ def run_tracker(kind: str, seq: Path, out: Path, extra: list[str], threads: int 
 
 
 def score(seq: Path, out: Path, run: dict, label: str, start: int | None = None,
-          end: int | None = None, plot: bool = True) -> tuple[dict, object]:
+          end: int | None = None, plot: bool = True, free_sides: bool = False
+          ) -> tuple[dict, object]:
     """Score a results folder on the frames the tracker was asked for: from the one after the
     annotated frame (or ``start``) to ``end`` (or the last ground-truth frame); frames it did
     not write count as lost. Returns the row cell dict and the Evaluation (or None)."""
@@ -154,7 +163,7 @@ def score(seq: Path, out: Path, run: dict, label: str, start: int | None = None,
     stop = int(gt.frames.max()) + 1 if end is None else end
     if stop <= first:
         return {**run, "status": "failed", "message": "no frames to score"}, None
-    ev = evaluate(gt, pred, start=first, end=stop)
+    ev = evaluate(gt, pred, start=first, end=stop, free_sides=free_sides)
     d = ev.to_dict()
     fps = None
     track_json = out / "track.json"
@@ -166,10 +175,12 @@ def score(seq: Path, out: Path, run: dict, label: str, start: int | None = None,
     if fps is None and run.get("wall_s"):
         fps = len(pred.frames) / run["wall_s"]  # includes start-up: a lower bound
     d["fps"] = fps
-    (out / "eval.json").write_text(json.dumps(d, indent=2, allow_nan=False) + "\n")
+    tag = "_free_sides" if free_sides else ""   # beside the plain scores, not over them
+    (out / f"eval{tag}.json").write_text(json.dumps(d, indent=2, allow_nan=False) + "\n")
     if plot:
-        plot_errors({label: ev}, out / "error.png",
-                    title=f"{seq.name}: {label} 2D error per joint")
+        plot_errors({label: ev}, out / f"error{tag}.png",
+                    title=f"{seq.name}: {label} 2D error per joint"
+                          + (", sides free" if free_sides else ""))
     cell = {k: d.get(k) for k, _, _ in COLUMNS}
     cell.update(status=run.get("status", "ok"), message=run.get("message", ""),
                 frames=d["frames"], missing=d["missing"])
@@ -244,6 +255,7 @@ def main(argv=None) -> int:
                 raise UserError(msg)
             print(f"run_suite: {msg}; its columns stay empty", file=sys.stderr)
         out = Path(args.out) if args.out else Path("runs") / suite.resolve().name
+        tag = "_free_sides" if args.free_sides else ""
         own = {"2d": shlex.split(args.args2d), "3d": shlex.split(args.args3d),
                "mediapipe": shlex.split(args.args_mp)}
         frame_args = [*(["--start", str(args.start)] if args.start is not None else []),
@@ -268,13 +280,14 @@ def main(argv=None) -> int:
                     if run["status"] != "ok":
                         print(f"run_suite: {t} failed on {name}: {run['message']}",
                               file=sys.stderr)
-                row[t], ev = score(seq, run_dir, run, t, args.start, args.end, not args.no_plots) \
+                row[t], ev = score(seq, run_dir, run, t, args.start, args.end,
+                                   not args.no_plots, args.free_sides) \
                     if run["status"] == "ok" or (run_dir / "joints2d.csv").exists() \
                     else ({**run}, None)
                 if ev is not None:
                     evals[t] = ev
             if len(evals) > 1 and not args.no_plots:
-                plot_errors(evals, out / f"error_{name}.png",
+                plot_errors(evals, out / f"error_{name}{tag}.png",
                             title=f"{name}: 2D error per joint, " + " vs ".join(evals))
             rows.append(row)
         rows_all = rows + ([mean_row(rows, trackers)] if len(rows) > 1 else [])
@@ -282,11 +295,14 @@ def main(argv=None) -> int:
         text = render_markdown(table)
         print(text)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "table.md").write_text(
-            f"Suite `{suite}`, tracker {args.tracker}, extra args `{' '.join(extra)}`\n\n"
+        (out / f"table{tag}.md").write_text(
+            f"Suite `{suite}`, tracker {args.tracker}, extra args `{' '.join(extra)}`"
+            + (", sides free (each frame's labelling nearer the truth)" if args.free_sides
+               else "") + "\n\n"
             + text + "\n")
-        (out / "table.json").write_text(json.dumps(
+        (out / f"table{tag}.json").write_text(json.dumps(
             {"suite": str(suite), "trackers": trackers, "extra_args": extra,
+             "free_sides": args.free_sides,
              "args2d": own["2d"], "args3d": own["3d"], "args_mediapipe": own["mediapipe"],
              "rows": rows_all},
             indent=2, allow_nan=False, default=str) + "\n")

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import UserError
-from .skeleton import BONE_FRACTIONS, JOINT_INDEX, JOINTS
+from .skeleton import BONE_FRACTIONS, JOINT_INDEX, JOINTS, SIDE_SWAP
 
 MEDIAPIPE_VERSION = "0.10.14"
 INSTALL_RECIPE = ("pip install 'torchtrack[autoinit]' "
@@ -213,12 +213,6 @@ def face_the_camera(joints_uv: np.ndarray) -> tuple[np.ndarray, bool]:
     if right_of("r_shoulder", "l_shoulder") or right_of("r_hip", "l_hip"):
         return j, False
     return j[list(SIDE_SWAP)], True
-
-
-# JOINTS index order with every r_ joint and its l_ joint exchanged.
-SIDE_SWAP: tuple[int, ...] = tuple(
-    JOINT_INDEX["l_" + n[2:]] if n.startswith("r_") else
-    JOINT_INDEX["r_" + n[2:]] if n.startswith("l_") else i for i, n in enumerate(JOINTS))
 
 
 def joint_visibility(visibility: np.ndarray) -> np.ndarray:

@@ -33,26 +33,19 @@ from pathlib import Path
 import numpy as np
 
 from .annotation import load_init
-from .autoinit import (INSTALL_RECIPE, MEDIAPIPE_VERSION, SIDE_SWAP, available,
-                       joint_visibility, landmarks_to_joints, open_pose, pose_landmarks)
+from .autoinit import (INSTALL_RECIPE, MEDIAPIPE_VERSION, available, joint_visibility,
+                       landmarks_to_joints, open_pose, pose_landmarks)
 from .baseline2d import Baseline2DRun, frame_range
 from .config import TrackerConfig
 from .errors import UserError
+from .metrics import nearer_sides
 from .results import ResultsWriter
 from .run import Progress
-from .skeleton import J, S
+from .skeleton import SIDE_SWAP, J, S
 from .tracker import focal_from_annotation
 from .video import CorruptFrame, VideoReader
 
 SIDES = ("first", "continuity")
-
-
-def swap_is_nearer(joints_uv: np.ndarray, reference_uv: np.ndarray) -> bool:
-    """Whether ``joints_uv (16, 2)`` with left and right exchanged lies nearer ``reference_uv``
-    (mean joint distance) than as labelled."""
-    as_is = np.linalg.norm(joints_uv - reference_uv, axis=-1).mean()
-    swapped = np.linalg.norm(joints_uv[list(SIDE_SWAP)] - reference_uv, axis=-1).mean()
-    return bool(swapped < as_is)
 
 
 def place_in_camera(world: np.ndarray, joints_uv: np.ndarray, focal_px: float,
@@ -128,7 +121,7 @@ def track_video_mediapipe(video: str | os.PathLike, init: str | os.PathLike,
                     vis = joint_visibility(visibility)
                     if swap is None or sides == "continuity":
                         was = swap
-                        swap = swap_is_nearer(uv, reference)
+                        swap = bool(nearer_sides(uv, reference))
                         flips += was is not None and swap != was
                     if swap:
                         uv, xyz, vis = (a[list(SIDE_SWAP)] for a in (uv, xyz, vis))
@@ -157,4 +150,4 @@ def track_video_mediapipe(video: str | os.PathLike, init: str | os.PathLike,
     return Baseline2DRun(outdir, start, last, written, fps)
 
 
-__all__ = ["track_video_mediapipe", "swap_is_nearer", "place_in_camera", "SIDES"]
+__all__ = ["track_video_mediapipe", "place_in_camera", "SIDES"]

@@ -19,6 +19,9 @@ Convention:
 * Acceleration error is ``|a_pred - a_gt|`` with ``a[t] = x[t+1] - 2 x[t] + x[t-1]`` over three
   consecutive frames all present: px/frame^2 on the image joints, mm/frame^2 on the
   pelvis-aligned 3D joints.
+* With ``free_sides``, each frame of the prediction is first taken as labelled or with left and
+  right exchanged, whichever lies nearer the truth in 2D (its 3D joints exchanged alike): how
+  well the joints are found whatever sides they are given (a diagnostic, not the score).
 * Statistics over an empty set are NaN, written to JSON as ``null``.
 """
 from __future__ import annotations
@@ -34,7 +37,7 @@ import numpy as np
 
 from .errors import UserError
 from .results import Results, read_results
-from .skeleton import JOINTS
+from .skeleton import JOINTS, SIDE_SWAP
 
 PCK_PX = 10.0
 LOST_PX = 20.0
@@ -60,6 +63,19 @@ def align_to_frames(frames: np.ndarray, pred_frames: np.ndarray,
         else np.zeros(len(frames), bool)
     out[hit] = values[order[pos_c[hit]]]
     return out
+
+
+def nearer_sides(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Whether exchanging left and right (``SIDE_SWAP``) brings ``pred (..., J, D)`` nearer
+    ``ref`` (same shape): the mean distance over the joints finite in both, per leading index.
+    Returns a bool array of the leading shape (False where nothing compares)."""
+    def mean_distance(p):
+        d = np.linalg.norm(p - ref, axis=-1)
+        ok = np.isfinite(d)
+        return np.where(ok, d, 0.0).sum(-1) / np.maximum(ok.sum(-1), 1), ok.any(-1)
+    as_is, ok = mean_distance(pred)
+    swapped, _ = mean_distance(pred[..., list(SIDE_SWAP), :])
+    return ok & (swapped < as_is)
 
 
 def joint_errors(gt: np.ndarray, pred: np.ndarray) -> np.ndarray:
@@ -220,7 +236,8 @@ def _json_clean(x):
 # ----------------------------------------------------------------------------- evaluation
 
 def evaluate(gt: Results, pred: Results, *, start: int | None = None, end: int | None = None,
-             pck_px: float = PCK_PX, lost_px: float = LOST_PX) -> Evaluation:
+             pck_px: float = PCK_PX, lost_px: float = LOST_PX,
+             free_sides: bool = False) -> Evaluation:
     """Score ``pred`` against ``gt`` on the ground-truth frames ``start <= frame < end``.
 
     Args:
@@ -228,6 +245,7 @@ def evaluate(gt: Results, pred: Results, *, start: int | None = None, end: int |
         pred: the tracker's results; 3D scores only when its ``joints3d`` has any value.
         start, end: frame range (None: all ground-truth frames).
         pck_px: PCK threshold in pixels; lost_px: a frame's mean error above which it is lost.
+        free_sides: score each frame with the sides nearer the truth (the module docstring).
     """
     keep = np.ones(len(gt.frames), bool)
     if start is not None:
@@ -239,6 +257,12 @@ def evaluate(gt: Results, pred: Results, *, start: int | None = None, end: int |
         raise UserError(f"no ground-truth frames in the range {start}..{end}")
     gt2 = gt.joints2d[keep]                                               # (F, J, 2)
     pr2 = align_to_frames(frames, pred.frames, pred.joints2d)
+    pr3 = align_to_frames(frames, pred.frames, pred.joints3d)
+    if free_sides:
+        swap = nearer_sides(pr2, gt2)
+        pr2 = np.where(swap[:, None, None], pr2[:, list(SIDE_SWAP)], pr2)
+        if pr3 is not None:
+            pr3 = np.where(swap[:, None, None], pr3[:, list(SIDE_SWAP)], pr3)
     err = joint_errors(gt2, pr2)                                          # (F, J)
     gt_ok = np.isfinite(gt2).all(-1)                                      # (F, J)
     missing = gt_ok & ~np.isfinite(err)
@@ -260,7 +284,6 @@ def evaluate(gt: Results, pred: Results, *, start: int | None = None, end: int |
 
     mpjpe = pa = acc3 = None
     mpjpe_j = pa_j = acc3_j = [None] * len(JOINTS)
-    pr3 = align_to_frames(frames, pred.frames, pred.joints3d)
     has3d = (pr3 is not None and gt.joints3d is not None and np.isfinite(pr3).any()
              and np.isfinite(gt.joints3d).any())  # a 2D tracker writes joints3d all empty
     if has3d:

@@ -37,6 +37,10 @@ J = len(JOINTS)
 SEGMENTS: tuple[str, ...] = JOINTS[1:]
 S = len(SEGMENTS)
 JOINT_INDEX = {name: i for i, name in enumerate(JOINTS)}
+# JOINTS index order with every r_ joint and its l_ joint exchanged.
+SIDE_SWAP: tuple[int, ...] = tuple(
+    JOINT_INDEX["l_" + n[2:]] if n.startswith("r_") else
+    JOINT_INDEX["r_" + n[2:]] if n.startswith("l_") else i for i, n in enumerate(JOINTS))
 
 # Parent joint index of each joint (-1 for the root).
 PARENTS: tuple[int, ...] = (-1, 0, 1, 2, 2, 4, 5, 2, 7, 8, 0, 10, 11, 0, 13, 14)
