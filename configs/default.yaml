@@ -34,6 +34,7 @@ arm_restart: 0.2             # the same for the arms, in the box they can reach 
 restart_every: 3             # frames between those checks (a lost limb stays lost for many frames)
 foreground: true             # use a static-camera background model to weight pixels
 smooth: 5                    # centred moving-average window applied to the output (0: off)
+work_width: 960              # frames wider than this are tracked scaled down to it (the results stay in the video's pixels; 0: the video's own size)
 ensemble: 2                  # trackers with seeds seed, seed+1, ... side by side, their outputs combined joint by joint, weighted by their match scores (1: one tracker; on the CPU the members run in `workers` processes at once, else K times the time)
 workers: 0                   # processes the ensemble's members are stepped in, side by side (0: one per CPU core, up to ensemble; 1: all in this one; CPU only)
 seed: 0

@@ -21,7 +21,7 @@ import torch
 
 import torchtrack.tracker as tracker_mod
 from torchtrack.results import FILES, header, read_results, read_table
-from torchtrack.run import Progress, moving_average
+from torchtrack.run import Progress, WorkScale, moving_average
 from torchtrack.skeleton import JOINTS, SEGMENTS
 from torchtrack.synth import DEMO_BVH, SynthOptions, render_sequence
 from torchtrack.video import VideoReader
@@ -143,6 +143,7 @@ def _bad_inputs(clip, tmp: Path) -> dict:
         "unknown option": dict(extra=("--frobnicate", "5")),
         "--threads 0": dict(extra=("--threads", "0")),
         "--workers -1": dict(extra=("--workers", "-1")),
+        "--work-width 10": dict(extra=("--work-width", "10")),
         "--resume with no earlier run": dict(extra=("--resume",)),
     }
 
@@ -152,7 +153,7 @@ BAD = ["missing video", "unreadable video", "empty video", "folder without image
        "joint outside the frame", "bone of zero length", "arm held out sideways",
        "--start past the end", "--end before --start", "unknown config key",
        "--device cuda without a GPU", "unknown option", "--threads 0", "--workers -1",
-       "--resume with no earlier run"]
+       "--work-width 10", "--resume with no earlier run"]
 
 
 @pytest.mark.parametrize("case", BAD)
@@ -505,6 +506,74 @@ def test_resume_refuses_other_options(clip, tmp_path, capsys):
     assert track(clip, out, "--resume", "--candidates", "17") == 2
     assert "configuration differs" in error_line(capsys)
     assert _rows(out) == before
+
+
+# ----------------------------------------------------------------------------- working size
+
+def test_work_scale_maps_pixel_centres():
+    work = WorkScale.of((1280, 720), 640)
+    assert work.size == (640, 360) and work.active and (work.sx, work.sy) == (0.5, 0.5)
+    # The image centre and corners' pixel edges map onto the working image's.
+    np.testing.assert_allclose(work.to_work([[639.5, 359.5], [-0.5, -0.5], [1279.5, 719.5]]),
+                               [[319.5, 179.5], [-0.5, -0.5], [639.5, 359.5]])
+    uv = np.random.default_rng(0).uniform(0, 700, (5, 16, 2))
+    np.testing.assert_allclose(work.to_video(work.to_work(uv)), uv)
+    for size, width in (((640, 480), 640), ((640, 480), 960), ((640, 480), 0)):
+        same = WorkScale.of(size, width)
+        assert not same.active and same.size == size
+    assert WorkScale.of((1920, 1080), 960).size == (960, 540)
+
+
+def test_work_width_tracks_the_scaled_frames_and_writes_video_pixels(clip, tmp_path):
+    """A 320x240 clip tracked at ``work_width: 160`` writes exactly the rows of the same frames
+    scaled down beforehand (an image folder, INIT.json scaled alike) and tracked as they are,
+    in the video's pixels; its 3D rows and angles are the same."""
+    big = tmp_path / "big"
+    render_sequence(DEMO_BVH, big, SynthOptions(size=(320, 240), length=6, rest_frames=2,
+                                                blend_frames=2, keep_depth_motion=False),
+                    progress=False)
+    work = WorkScale.of((320, 240), 160)
+    small = tmp_path / "small"
+    small.mkdir()
+    for i, img in VideoReader(big / "video.mp4").frames():
+        cv2.imwrite(str(small / f"{i:04d}.png"), work.frame(img))
+    data = json.loads((big / "INIT.json").read_text())
+    data["joints"] = {n: work.to_work(uv).tolist() for n, uv in data["joints"].items()}
+    data["widths_px"] = {n: w * work.sx for n, w in data["widths_px"].items()} \
+        if isinstance(data["widths_px"], dict) else [w * work.sx for w in data["widths_px"]]
+    data["focal_px"] *= work.sx
+    data["principal_px"] = work.to_work(data["principal_px"]).tolist()
+    (tmp_path / "small.json").write_text(json.dumps(data))
+    config = tmp_path / "work.yaml"
+    config.write_text(FAST + "work_width: 160\n")
+    assert track_cli.main([str(big / "video.mp4"), "--init", str(big / "INIT.json"), "--out",
+                           str(tmp_path / "a"), "--config", str(config), "--quiet",
+                           "--no-visuals"]) == 0
+    assert track(clip, tmp_path / "b", "--no-visuals", video=small,
+                 init=tmp_path / "small.json") == 0
+    a, b = read_results(tmp_path / "a"), read_results(tmp_path / "b")
+    np.testing.assert_allclose(a.joints2d, work.to_video(b.joints2d), atol=1e-3)
+    np.testing.assert_allclose(a.joints3d, b.joints3d, atol=1e-6)
+    np.testing.assert_allclose(a.angles_deg, b.angles_deg, atol=1e-4)
+    meta_a = json.loads((tmp_path / "a" / "track.json").read_text())
+    meta_b = json.loads((tmp_path / "b" / "track.json").read_text())
+    assert meta_a["image_size"] == [320, 240] and meta_a["work_size"] == [160, 120]
+    assert meta_a["focal_px"] == pytest.approx(2 * meta_b["focal_px"])
+    assert meta_a["root_scale_m_per_px"] == pytest.approx(meta_b["root_scale_m_per_px"] / 2)
+    # The tracked joints lie near the truth in the video's pixels.
+    truth = read_results(big / "gt").joints2d
+    assert np.nanmedian(np.linalg.norm(a.joints2d - truth, axis=-1)) < 4.0
+    # Resumed, the rows in the video's pixels are taken back to the working size.
+    run = [str(big / "video.mp4"), "--init", str(big / "INIT.json"), "--out",
+           str(tmp_path / "c"), "--config", str(config), "--quiet", "--no-visuals"]
+    assert track_cli.main(run + ["--end", "3"]) == 0
+    assert track_cli.main(run + ["--resume"]) == 0
+    _assert_unique_contiguous(tmp_path / "c", 6)
+    c = read_results(tmp_path / "c")
+    np.testing.assert_array_equal(c.joints2d[:3], a.joints2d[:3])
+    # A resumed state is rebuilt from the rows, not the very state: near (16 candidates a
+    # joint here), not equal; rows left at the video's size would lie 80-160 px off.
+    assert np.median(np.linalg.norm(c.joints2d[3:] - a.joints2d[3:], axis=-1)) < 8.0
 
 
 # ----------------------------------------------------------------------------- smoothing

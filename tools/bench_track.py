@@ -8,7 +8,8 @@ shipped CMU clip, or the sequence folder ``--seq``) with ``Tracker.step`` + ``ou
 frame, as ``tools/track.py`` does, at the default settings and at 1024 candidates per joint,
 and where those are an ensemble (the defaults: two members, stepped in worker processes),
 both again with one tracker (``ensemble: 1``). Frames are decoded beforehand (decoding is not
-the tracker's time); the first tracked frame is a warm-up and is not timed. Then one more
+the tracker's time; with ``work_width`` set, scaling each frame down is timed, as it is part
+of what ``tools/track.py`` does); the first tracked frame is a warm-up and is not timed. Then one more
 pass of one tracker at the default settings runs under cProfile
 and prints the milliseconds per frame of the tracker's own functions (cumulative, so nested
 rows overlap) and of the operations that cost the most (self time). The profiler slows Python
@@ -72,18 +73,21 @@ def load_sequence(seq: Path | None, frames: int, workdir: Path):
 
 def track_pass(config, clip, ann, size, device, profile: cProfile.Profile | None = None):
     """Track ``clip`` once; returns ``(fps over frames 2.., seconds per timed frame)``."""
+    from torchtrack.run import WorkScale
     from torchtrack.tracker import build_tracker, focal_from_annotation
 
-    focal, _ = focal_from_annotation(ann, size, config)
+    work = WorkScale.of(size, config.work_width)         # frames scaled as track.py does
+    focal, _ = focal_from_annotation(work.annotation(ann), work.size, config)
     tracker = build_tracker(config)
-    model, state = tracker.initialise(clip[0], ann, focal, device=device)
-    state = tracker.step(model, state, clip[1])                  # warm-up, not timed
+    model, state = tracker.initialise(work.frame(clip[0]), work.annotation(ann), focal,
+                                      device=device)
+    state = tracker.step(model, state, work.frame(clip[1]))     # warm-up, not timed
     tracker.outputs(model, state)
     if profile is not None:
         profile.enable()
     t0 = time.perf_counter()
     for frame in clip[2:]:
-        state = tracker.step(model, state, frame)
+        state = tracker.step(model, state, work.frame(frame))    # the scaling is timed too
         tracker.outputs(model, state)                             # a host copy: a sync on GPU
     elapsed = time.perf_counter() - t0
     if profile is not None:
@@ -145,7 +149,11 @@ def main(argv=None) -> int:
             clip, ann, size = load_sequence(Path(args.seq) if args.seq else None,
                                             args.frames, Path(tmp))
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-        print(f"{len(clip) - 2} timed frames {size[0]}x{size[1]} on {device}"
+        from torchtrack.run import WorkScale
+        work = WorkScale.of(size, base.work_width)
+        print(f"{len(clip) - 2} timed frames {size[0]}x{size[1]}"
+              + (f" (tracked at {work.size[0]}x{work.size[1]}, work_width)" if work.active else "")
+              + f" on {device}"
               + (f", {base.threads or min(4, os.cpu_count() or 1)} scoring threads"
                  if device.type == "cpu" else
                  f" ({torch.cuda.get_device_name(device)})")

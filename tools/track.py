@@ -46,6 +46,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                                               "frame; frames before it are tracked, not written)")
     p.add_argument("--end", type=int, help="stop before this frame (default: the end of the video)")
     p.add_argument("--focal-px", type=float, help="focal length in pixels (overrides INIT.json)")
+    p.add_argument("--work-width", type=int, metavar="W",
+                   help="track frames wider than W pixels scaled down to W wide (faster on HD "
+                        "video; the results stay in the video's pixels; 0: the video's size; "
+                        "default 960, from the config)")
     p.add_argument("--smooth", type=int, metavar="N",
                    help="smooth the output with a centred moving average over N frames "
                         "(joints2d, joints3d and angles; scores are kept). It is applied at the "
@@ -93,7 +97,8 @@ def main(argv=None) -> int:
 
         cfg = load_config(args.config, candidates=args.candidates, device=args.device,
                           smooth=args.smooth, seed=args.seed, threads=args.threads,
-                          ensemble=args.ensemble, workers=args.workers)
+                          ensemble=args.ensemble, workers=args.workers,
+                          work_width=args.work_width)
         summary = track_video(args.video, args.init, args.out, cfg, start=args.start,
                               end=args.end, focal_px=args.focal_px, resume=args.resume,
                               auto_init=args.auto_init, visuals=not args.no_visuals,

@@ -58,6 +58,7 @@ class TrackerConfig:
     restart_every: int = 3          # frames between those checks (a lost limb stays lost for many frames)
     foreground: bool = True         # use a static-camera background model to weight pixels
     smooth: int = 5                 # centred moving-average window applied to the output (0: off)
+    work_width: int = 960           # frames wider than this are tracked scaled down to it (the results stay in the video's pixels; 0: the video's own size)
     ensemble: int = 2               # trackers with seeds seed, seed+1, ... side by side, their outputs combined joint by joint, weighted by their match scores (1: one tracker; on the CPU the members run in `workers` processes at once, else K times the time)
     workers: int = 0                # processes the ensemble's members are stepped in, side by side (0: one per CPU core, up to ensemble; 1: all in this one; CPU only)
     seed: int = 0
@@ -138,6 +139,9 @@ def _check(cfg: TrackerConfig, source: str) -> None:
         raise UserError(f"{source}: workers must be 0 (one per CPU core) or more")
     if cfg.smooth < 0:
         raise UserError(f"{source}: smooth must be 0 (off) or a window length")
+    if cfg.work_width != 0 and cfg.work_width < 64:
+        raise UserError(f"{source}: work_width must be 0 (the video's size) or at least 64 "
+                        f"pixels, got {cfg.work_width}")
 
 
 def load_config(path: str | os.PathLike | None = None, **overrides) -> TrackerConfig:

@@ -291,6 +291,56 @@ def _read_meta(path: Path) -> dict:
 
 # ----------------------------------------------------------------------------- the run
 
+@dataclass(frozen=True)
+class WorkScale:
+    """How frames are scaled for tracking (``work_width``) and pixels mapped between the
+    video and the tracker: ``u_work = (u + 0.5) sx - 0.5``, the same for v with ``sy``
+    (pixel centres at integers, INTERFACE.md). ``(1, 1)`` leaves everything as it is."""
+    sx: float = 1.0
+    sy: float = 1.0
+    size: tuple[int, int] = (0, 0)     # the working frame size (W, H)
+
+    @staticmethod
+    def of(video_size: tuple[int, int], work_width: int) -> "WorkScale":
+        """Frames wider than ``work_width`` (0: none) scaled down to it, the aspect kept."""
+        w, h = video_size
+        if not 0 < work_width < w:
+            return WorkScale(1.0, 1.0, (w, h))
+        size = (int(work_width), max(1, round(h * work_width / w)))
+        return WorkScale(size[0] / w, size[1] / h, size)
+
+    @property
+    def active(self) -> bool:
+        return (self.sx, self.sy) != (1.0, 1.0)
+
+    def to_work(self, uv: np.ndarray) -> np.ndarray:
+        """``(..., 2)`` video pixels -> working pixels."""
+        return (np.asarray(uv, dtype=np.float64) + 0.5) * (self.sx, self.sy) - 0.5
+
+    def to_video(self, uv: np.ndarray) -> np.ndarray:
+        """``(..., 2)`` working pixels -> video pixels."""
+        return (np.asarray(uv, dtype=np.float64) + 0.5) / (self.sx, self.sy) - 0.5
+
+    def frame(self, frame: np.ndarray) -> np.ndarray:
+        """A video frame at the working size (area-averaged)."""
+        if not self.active:
+            return frame
+        import cv2
+        return cv2.resize(frame, self.size, interpolation=cv2.INTER_AREA)
+
+    def annotation(self, ann: Annotation) -> Annotation:
+        """``ann`` in working pixels (its joints, widths, focal length, principal point and
+        calibration frame)."""
+        if not self.active:
+            return ann
+        cal = None if ann.calibration is None else {
+            **ann.calibration, "joints": self.to_work(ann.calibration["joints"])}
+        return replace(ann, joints_uv=self.to_work(ann.joints_uv),
+                       widths_px=np.asarray(ann.widths_px) * self.sx,
+                       focal_px=None if ann.focal_px is None else ann.focal_px * self.sx,
+                       principal_px=self.to_work(ann.principal_px), calibration=cal)
+
+
 def _read_frame(reader: VideoReader, index: int):
     """One frame, for the checks: an undecodable one is the user's error there."""
     try:
@@ -388,7 +438,11 @@ def track_video(video: str | os.PathLike, init: str | os.PathLike | Annotation |
     if ann.calibration is not None and not 0 <= int(ann.calibration["frame"]) < n:
         raise UserError(f"the calibration frame {ann.calibration['frame']} is outside the "
                         f"video ({n} frames)")
-    focal, focal_source = focal_from_annotation(ann, reader.size, config, focal_px)
+    # The tracker sees frames at the working size; what is written is in the video's pixels.
+    work = WorkScale.of(reader.size, config.work_width)
+    work_ann = work.annotation(ann)
+    focal, focal_source = focal_from_annotation(
+        work_ann, work.size, config, None if focal_px is None else focal_px * work.sx)
 
     meta_path = outdir / "track.json"
     written = None
@@ -403,11 +457,12 @@ def track_video(video: str | os.PathLike, init: str | os.PathLike | Annotation |
         written = _read_written(outdir, start)
 
     tracker = build_tracker(config)
-    model, state = tracker.initialise(_read_frame(reader, ann.frame), ann, focal,
-                                      device=device)
+    model, state = tracker.initialise(work.frame(_read_frame(reader, ann.frame)), work_ann,
+                                      focal, device=device)
     resumed_from = None
     if written is not None and len(written.frames):
-        state = tracker.restore(model, state, written.rows)
+        rows = {**written.rows, "joints2d": work.to_work(written.rows["joints2d"])}
+        state = tracker.restore(model, state, rows)
         # restore() counts the rows from the annotated frame; they begin at ``start``.
         state = replace(state, frame=int(written.frames[-1]))
         resumed_from = int(written.frames[-1]) + 1
@@ -434,15 +489,16 @@ def track_video(video: str | os.PathLike, init: str | os.PathLike | Annotation |
         "version": __version__,
         "video": str(video), "init": init_source, "auto_init": bool(auto_init),
         "start": start, "end": end, "frame_count_video": n, "video_fps": reader.fps,
-        "image_size": list(reader.size),
+        "image_size": list(reader.size), "work_size": list(work.size),
         "config": config.to_dict(),
         "device": str(device),
         "processes": int(getattr(tracker, "processes", 1)),
-        "focal_px": float(focal), "focal_source": focal_source, "k": 1.0 / float(focal),
+        "focal_px": float(focal) / work.sx, "focal_source": focal_source,
+        "k": work.sx / float(focal),
         "principal_px": [float(x) for x in ann.principal_px],
         "height_m": float(ann.height_m),
         "bone_lengths_m": {s: float(v) for s, v in zip(SEGMENTS, model.bone_lengths.tolist())},
-        "root_scale_m_per_px": float(model.root_scale),
+        "root_scale_m_per_px": float(model.root_scale) * work.sx,
         "warnings": warnings,
         "status": "running",
         "smoothed": 0,
@@ -465,16 +521,20 @@ def track_video(video: str | os.PathLike, init: str | os.PathLike | Annotation |
     steps, last = 0, first_new - 1
     t0 = time.perf_counter()
     writer = ResultsWriter(outdir, resume=written is not None)
+
+    def row():
+        joints2d, *rest = tracker.outputs(model, state)
+        return (work.to_video(joints2d) if work.active else joints2d, *rest)
     try:
         if write_first:
-            writer.write(ann.frame, *tracker.outputs(model, state))
+            writer.write(ann.frame, *row())
             last = ann.frame
             prog.update(ann.frame)
         for idx, frame in reader.frames(first_step, end):
-            state = tracker.step(model, state, frame)
+            state = tracker.step(model, state, work.frame(frame))
             steps += 1
             if idx >= first_new:
-                writer.write(idx, *tracker.outputs(model, state))
+                writer.write(idx, *row())
                 last = idx
             prog.update(idx)
         status, message = "complete", ""
