@@ -56,6 +56,14 @@ def test_scores_a_shifted_result_and_writes_json_and_plot(seq, tmp_path, capsys)
     assert evaluate_cli.main([str(folder / "gt"), str(tmp_path / "pred3"),
                               "--out", str(out)]) == 0
     assert json.loads(out.read_text())["mpjpe_mm"] == 0
+    # Labelled with the sides exchanged: far off, except with --free-sides.
+    from torchtrack.skeleton import SIDE_SWAP
+    write_results(tmp_path / "mirrored", j2[:, list(SIDE_SWAP)] + np.array([3.0, 4.0]))
+    assert evaluate_cli.main([str(folder), str(tmp_path / "mirrored"), "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["err2d_mean_px"] > 20
+    assert evaluate_cli.main([str(folder), str(tmp_path / "mirrored"), "--out", str(out),
+                              "--free-sides"]) == 0
+    assert json.loads(out.read_text())["err2d_mean_px"] == pytest.approx(5, abs=1e-4)
 
 
 def test_missing_folder_exits_2_with_one_line(seq, tmp_path):

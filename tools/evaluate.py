@@ -31,6 +31,9 @@ def parse_args(argv):
     p.add_argument("--end", type=int, help="frame after the last one to score")
     p.add_argument("--tracked-only", action="store_true",
                    help="score only the frames from the first to the last one RESULTS holds")
+    p.add_argument("--free-sides", action="store_true",
+                   help="score each frame with left and right as labelled or exchanged, "
+                        "whichever is nearer the truth (a diagnostic)")
     p.add_argument("--pck-px", type=float, default=10.0, help="PCK threshold (default 10 px)")
     p.add_argument("--lost-px", type=float, default=20.0,
                    help="a frame whose mean error exceeds this is lost (default 20 px)")
@@ -47,7 +50,8 @@ def main(argv=None) -> int:
             start = max(start or 0, int(pred.frames.min()))
             end = min(end, int(pred.frames.max()) + 1) if end is not None \
                 else int(pred.frames.max()) + 1
-        ev = evaluate(gt, pred, start=start, end=end, pck_px=args.pck_px, lost_px=args.lost_px)
+        ev = evaluate(gt, pred, start=start, end=end, pck_px=args.pck_px, lost_px=args.lost_px,
+                      free_sides=args.free_sides)
         print(ev.summary())
         if args.out:
             out = Path(args.out)
