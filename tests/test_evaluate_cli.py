@@ -13,6 +13,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 import evaluate as evaluate_cli  # noqa: E402
 import compare_configs  # noqa: E402
+import depth_signs  # noqa: E402
 import run_suite  # noqa: E402
 import yaw_error  # noqa: E402
 from test_baseline2d import stick_figure  # noqa: E402
@@ -226,6 +227,49 @@ def test_yaw_error_splits_frontal_and_turned_frames(tmp_path, capsys):
     assert png.stat().st_size > 1000
     assert yaw_error.main([str(tmp_path / "suite"), str(tmp_path / "nothing")]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_depth_signs_tells_flat_bones_from_wrong_signs(tmp_path, capsys):
+    """One forearm leaning half its length towards the camera in frames 0-9 of the truth
+    (flat in 10-11); the run leans it the right way in 0-3, the wrong way in 4-5, draws it
+    flat in 6-9 and leans it in 10-11 (not counted: the truth is flat there)."""
+    from torchtrack.skeleton import JOINT_INDEX, SEGMENTS
+
+    F, length = 12, 0.25
+    wrist, elbow = JOINT_INDEX["r_wrist"], JOINT_INDEX["r_elbow"]
+    base = np.zeros((16, 3)) + np.array([0, 0, 4.0])
+    base[:, 1] = np.arange(16) * 0.1              # distinct joints, all the other bones flat
+
+    def pose(lean):                                # the forearm leaning ``lean`` of its length
+        p = base.copy()
+        p[wrist] = p[elbow] + length * np.array([np.sqrt(1 - lean ** 2), 0, lean])
+        return p
+    gt = np.stack([pose(0.5)] * 10 + [pose(0.0)] * 2)
+    run = np.stack([pose(0.5)] * 4 + [pose(-0.5)] * 2 + [pose(0.0)] * 4 + [pose(0.3)] * 2)
+    to2d = lambda j3: j3[..., :2] / j3[..., 2:] * 800 + 320       # noqa: E731
+    write_results(tmp_path / "seq" / "gt", to2d(gt), gt)
+    write_results(tmp_path / "run", to2d(run), run)
+    table = depth_signs.depth_signs(tmp_path / "seq", tmp_path / "run")
+    seg = SEGMENTS.index("r_wrist")
+    for name in ("r_wrist", "limbs", "all"):
+        row = table[name]
+        assert row["leaning_frames"] == 10
+        assert row["flat"] == pytest.approx(0.4)
+        assert row["sign_right"] == pytest.approx(4 / 6)
+        assert row["all_right"] == pytest.approx(0.4)
+        assert row["flips"] == 1                  # + to - at frame 4; flat frames break runs
+    assert table["r_elbow"]["leaning_frames"] == 0 and table["r_elbow"]["flat"] is None
+    assert seg in depth_signs.LIMBS and table["all"]["frames"] == F
+    # A stricter lean drops the frames: the truth leans 0.5, not more.
+    assert depth_signs.depth_signs(tmp_path / "seq", tmp_path / "run",
+                                   lean=0.6)["r_wrist"]["leaning_frames"] == 0
+    assert depth_signs.main([str(tmp_path / "seq"), str(tmp_path / "run")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["segment", "leaning", "flat", "sign", "ok", "all", "ok", "flips"]
+    assert lines[-1].split()[:5] == ["all", "10", "0.40", "0.67", "0.40"]
+    assert depth_signs.main([str(tmp_path / "seq"), str(tmp_path / "none")]) == 2
+    assert depth_signs.main([str(tmp_path / "seq"), str(tmp_path / "run"), "--lean", "2"]) == 2
+    assert capsys.readouterr().err.count("\n") == 2
 
 
 def test_run_suite_tracker_lists(tmp_path, capsys):
