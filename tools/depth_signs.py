@@ -33,9 +33,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from torchtrack.errors import UserError  # noqa: E402
 from torchtrack.results import read_results  # noqa: E402
 from torchtrack.skeleton import PARENTS, SEGMENTS  # noqa: E402
+from torchtrack.tracker import CHAINS  # noqa: E402
 
-LIMBS = tuple(s for s, name in enumerate(SEGMENTS)
-              if name.split("_")[-1] in ("elbow", "wrist", "knee", "ankle"))
+# The upper arms, forearms, thighs and shins: each limb chain's segments below its first joint.
+LIMBS = tuple(sorted(SEGMENTS.index(name) for chain in CHAINS for name in chain[1:]))
 
 
 def _share(hits: np.ndarray, of: np.ndarray) -> float | None:
