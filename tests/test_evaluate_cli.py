@@ -14,6 +14,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 import evaluate as evaluate_cli  # noqa: E402
 import compare_configs  # noqa: E402
 import depth_signs  # noqa: E402
+import probe_truth  # noqa: E402
 import run_suite  # noqa: E402
 import yaw_error  # noqa: E402
 from test_baseline2d import stick_figure  # noqa: E402
@@ -297,3 +298,33 @@ def test_run_suite_tracker_lists(tmp_path, capsys):
     assert json.loads((out / "table.json").read_text())["rows"][0]["2d"]["err2d_mean_px"] == 0
     assert run_suite.main([str(suite), "--tracker", "3d,openpose", "--out", str(out)]) == 2
     assert "'openpose' is not one of 3d, 2d, mediapipe, both, all" in capsys.readouterr().err
+
+
+def test_probe_truth_summary_closed_form():
+    """``summarise`` keeps each frame's first row and compares the truth's better root with
+    the best other candidate; errors are the tracked and the offered positions' distances."""
+    truth = np.zeros((4, 16, 2))
+    truth[2, 6] = (6.0, 8.0)
+    tracked = np.zeros((4, 16, 2))
+    tracked[1, 6] = (3.0, 4.0)                                  # 5 px off at frame 1
+    tracked[2, 6] = (6.0, 8.0)                                  # on the truth at frame 2
+    rows = np.array([
+        # frame joint parent  u  v  m_near m_far t_near t_far best u v best_m best_t
+        [1, 6, 1, 1, 0.0, 0.0, 0.5, 0.7, 0.1, 0.3, 30, 40, 0.6, 0.4],    # missed (50 px)
+        [1, 6, 1, 1, 9.0, 9.0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0.9, 0.9],      # a later pass: ignored
+        [2, 6, 1, 1, 6.0, 8.0, 0.2, 0.1, 0.5, 0.2, 6, 8, 0.4, 0.2],      # found (0 px)
+        [3, 6, 1, 1, 0.0, 10., 0.2, 0.3, 0.1, 0.0, 0, 12, 0.5, 0.3]])    # missed (12 px)
+    r = probe_truth.summarise(rows, truth, tracked)[6]
+    assert r["frames"] == 3 and r["missed"] == pytest.approx(2 / 3)
+    assert r["err"] == pytest.approx(5 / 3) and r["err_truth"] == pytest.approx(10 / 3)
+    assert r["match_ge"] == pytest.approx(0.5) and r["match_gap"] == pytest.approx(-0.05)
+    assert r["total_ge"] == pytest.approx(1 / 3) and r["total_gap"] == pytest.approx(0.0)
+
+
+def test_probe_truth_bad_input_exits_2(tmp_path, capsys):
+    assert probe_truth.main([str(tmp_path / "none"), str(tmp_path / "out"),
+                             "--joints", "r_wrist"]) == 2
+    assert "not a sequence folder" in capsys.readouterr().err
+    assert probe_truth.main([str(tmp_path), str(tmp_path / "out"), "--joints", "wrist"]) == 2
+    assert "--joints takes names of" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

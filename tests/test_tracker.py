@@ -999,3 +999,50 @@ def test_facing_prior_turns_a_walker_the_way_they_walk(shared, tmp_path_factory)
                                .mean() for out in runs])
     assert agree["facing"] > 0.8 and agree["mirror"] < 0.3, agree
     assert error["facing"] < error["mirror"] - 1.0, error
+
+
+def _probed(config: TrackerConfig, seq: dict, truth: np.ndarray, take: bool, frames: int):
+    """Track ``frames`` frames with a :class:`TruthProbe` on the right wrist offering ``truth``;
+    returns ``(joints2d (F, J, 2), probe rows)``."""
+    from torchtrack.tracker import TruthProbe
+
+    tracker = build_tracker(config)
+    tracker.probe = TruthProbe(truth, frozenset({JOINTS.index("r_wrist")}), take)
+    focal, _ = focal_from_annotation(seq["ann"], seq["size"], config)
+    model, state = tracker.initialise(seq["frames"][0], seq["ann"], focal)
+    rows = [tracker.outputs(model, state)[0]]
+    for frame in seq["frames"][1:frames]:
+        state = tracker.step(model, state, frame)
+        rows.append(tracker.outputs(model, state)[0])
+    return np.stack(rows), np.array(tracker.probe.rows)
+
+
+def test_truth_probe_offers_the_truth_and_takes_it_only_when_told(sequence):
+    """The probe offers the true wrist at the frame being tracked (on the truth wherever the
+    tracked elbow can reach it), one row per coarse pass; scored only (``take=False``), an
+    offer changes nothing but the one draw it replaces, so any truth, even a wrong one, gives
+    the same track; taken, the true one changes it."""
+    frames, j = 12, JOINTS.index("r_wrist")
+    truth = sequence["gt"].joints2d[:frames]
+    wrong = truth + 40.0
+    config = TINY.replace(candidates=64)
+    _, rows = _probed(config, sequence, truth, True, frames)
+    assert set(rows[:, 1].astype(int)) == {j}
+    assert set(rows[:, 0].astype(int)) == set(range(1, frames))
+    # The offer lies on the line from its parent hypothesis to this frame's truth, at the
+    # truth or short of it (a bone that cannot reach it).
+    first = rows[np.unique(rows[:, 0], return_index=True)[1]]
+    parent, offer = first[:, 2:4], first[:, 4:6]
+    to_truth, to_offer = truth[first[:, 0].astype(int), j] - parent, offer - parent
+    along = (to_offer * to_truth).sum(1) / (to_truth ** 2).sum(1)
+    across = np.abs(to_offer[:, 0] * to_truth[:, 1] - to_offer[:, 1] * to_truth[:, 0])
+    assert (across / np.linalg.norm(to_truth, axis=1) < 1e-3).all()
+    assert ((along > 0.5) & (along < 1 + 1e-6)).all() and (along > 1 - 1e-6).any()
+    assert np.isfinite(first[:, 6:]).all() and (first[:, 6:8] >= 0).all()
+    own, _ = _probed(config, sequence, truth, False, frames)
+    other, rows_wrong = _probed(config, sequence, wrong, False, frames)
+    np.testing.assert_array_equal(own, other)
+    assert not np.allclose(rows_wrong[:, 6:8], rows[:len(rows_wrong), 6:8])
+    taken, _ = _probed(config, sequence, truth, True, frames)
+    assert not np.array_equal(taken, own)
+

@@ -421,6 +421,7 @@ class Tracker(nn.Module):
         super().__init__()
         self.config = config
         self.executor = executor
+        self.probe: TruthProbe | None = None    # a developer's diagnostic (TruthProbe)
         self.skeleton = skeleton if skeleton is not None else SkeletonFK()
         self.histogram = histogram if histogram is not None else HistogramBhattacharyya()
         # Restarts tried and kept (see _restart), per pair of limbs.
@@ -954,6 +955,9 @@ class Tracker(nn.Module):
             theta = torch.where(is_wide, wide_t, theta)
             ratio = _clamp_ratio(torch.where(is_wide, wide_r, ratio))
             theta[..., 0], ratio[..., 0] = theta0[:, None], r_pred[:, None]  # the prediction
+        probed = None
+        if self.probe is not None and around is None and n > 1:
+            probed = self.probe.offer(state.frame + 1, joints, parent_uv, max_px, theta, ratio)
         cand_uv = _polar(parent_uv[:, :, None, :], theta, ratio * max_px[..., None])  # (G,B,n,2)
 
         # Both roots of eq. 3 -> (G, B, 2, n).
@@ -1017,6 +1021,9 @@ class Tracker(nn.Module):
         if name in _STIFF:
             da = ((ang - state.angles[segs][:, None, None, None]) / 0.12) ** 2
             total = total - 0.1 * cfg.torso_stiffness * _bounded(da.sum(-1))
+        if probed is not None:
+            total = self.probe.record(probed, joints, parent_uv, cand_uv,
+                                      match.view(g, b, 2, n), total)
         theta_f = theta[:, :, None].expand(g, b, 2, n)
         return _Placed(uv_flat.reshape(m, 2), cam_j.reshape(m, 3), r_glob.reshape(m, 3, 3),
                        ang.reshape(m, 3), total.reshape(m), match, theta_f.reshape(m),
@@ -1522,6 +1529,67 @@ def _square_offsets(radius: int, device: torch.device, dtype: torch.dtype) -> to
         r = torch.arange(-radius, radius + 1, device=device, dtype=dtype)
         _OFFSETS[key] = torch.stack(torch.meshgrid(r, r, indexing="xy"), -1).reshape(-1, 2)
     return _OFFSETS[key]
+
+
+@dataclass
+class TruthProbe:
+    """A developer's diagnostic (beyond the paper): is a joint lost to the search or to the
+    model? Set as ``tracker.probe``, it offers the true position of ``joints`` as one more
+    candidate (in place of one random draw, about every parent hypothesis, with both depth
+    roots) in each of their coarse passes, and records how it scored beside the best
+    candidate. A truth that matches better but is chosen only when offered is a search failure;
+    a truth that matches worse than what is chosen is the model's (``tools/probe_truth.py``).
+
+    Fields:
+        truth: ``(F, J, 2)`` the true joints in the tracker's pixels, by frame index.
+        joints: the joint indices offered.
+        take: False to score the offered candidate but never choose it (the track then runs
+            as it would without the truth, but for the one draw it replaces).
+        rows: one per probed joint and coarse pass: ``(frame, joint, parent u, parent v,
+            offered u, offered v, match nearer root, match farther root, total nearer, total
+            farther, best u, best v, best match, best total)``: the offered candidate's about
+            the best parent hypothesis (the truth, or where the bone cannot reach it from that
+            parent the nearest point it can), the best over all candidates but the offered
+            ones (the pass's best, before the fine pass refines it); a
+            frame's later passes (a pair placed again, a restart) add rows after its first.
+    """
+    truth: np.ndarray
+    joints: frozenset
+    take: bool = True
+    rows: list = field(default_factory=list)
+
+    def offer(self, frame: int, joints: tuple[int, ...], parent_uv: torch.Tensor,
+              max_px: torch.Tensor, theta: torch.Tensor, ratio: torch.Tensor) -> int | None:
+        """Write the truth into draw 1 of ``theta`` / ``ratio`` ``(G, B, n)`` in place where
+        ``joints`` hold a probed joint at a frame with truth; returns ``frame`` or None."""
+        if (frame >= len(self.truth) or not self.joints.intersection(joints)
+                or not np.isfinite(self.truth[frame][list(joints)]).all()):
+            return None
+        true = parent_uv.new_tensor(self.truth[frame][list(joints)])           # (G, 2)
+        d = true[:, None, :] - parent_uv                                        # (G, B, 2)
+        theta[..., 1] = torch.atan2(d[..., 1], d[..., 0])
+        ratio[..., 1] = _clamp_ratio(torch.linalg.vector_norm(d, dim=-1) / max_px)
+        return frame
+
+    def record(self, frame: int, joints: tuple[int, ...], parent_uv: torch.Tensor,
+               cand_uv: torch.Tensor, match: torch.Tensor, total: torch.Tensor) -> torch.Tensor:
+        """Record draw 1's scores (``match``, ``total`` ``(G, B, 2, n)``; ``parent_uv`` ``(G, B,
+        2)``, ``cand_uv`` ``(G, B, n, 2)``); returns ``total``, the offered draw put out of
+        reach unless ``take``."""
+        offered = torch.zeros(total.shape[-1], dtype=torch.bool, device=total.device)
+        offered[1] = True
+        others = total.masked_fill(offered, -math.inf)
+        for gi, j in enumerate(joints):
+            if j not in self.joints:
+                continue
+            best = int(torch.argmax(others[gi]))
+            self.rows.append((frame, j, *parent_uv[gi, 0].tolist(), *cand_uv[gi, 0, 1].tolist(),
+                              *match[gi, 0, :, 1].tolist(), *total[gi, 0, :, 1].tolist(),
+                              *cand_uv[gi].unsqueeze(1).expand(-1, 2, -1, -1).reshape(-1, 2)[
+                                  best].tolist(),
+                              float(match[gi].reshape(-1)[best]),
+                              float(others[gi].reshape(-1)[best])))
+        return total if self.take else others
 
 
 def build_tracker(config: TrackerConfig | None = None):

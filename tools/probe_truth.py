@@ -1,0 +1,174 @@
+#!/usr/bin/env python
+"""Is a joint lost to the search or to the model? Track a sequence with its true joints offered.
+
+    python tools/probe_truth.py SEQ OUTDIR --joints r_wrist,l_wrist [--config F] [--seed 0]
+        [--end 200] [--score-only]
+
+Tracks ``SEQ/video.mp4`` from ``SEQ/INIT.json`` with one tracker (whatever ``ensemble`` the
+config says) and, in each coarse pass of the joints named, offers their true position from
+``SEQ/gt/joints2d.csv`` as one more candidate (about every parent hypothesis, both depth roots;
+:class:`torchtrack.tracker.TruthProbe`). Writes ``OUTDIR/probe.csv`` (a row per joint and
+coarse pass) and ``OUTDIR/joints2d.csv`` (the run's raw rows, unsmoothed), and prints per joint,
+over the frames probed (a frame's first pass):
+
+* ``err`` / ``err truth``: the joint's mean 2D error of this run and of the truth as offered
+  (the offer lies on the truth unless the tracked parent is too far for the bone to reach it:
+  it then lies where the bone ends, towards the truth);
+* ``missed``: the share of frames whose coarse pass's best other candidate lies 10 px or more
+  from the truth; over those frames, ``match >=`` the share where the truth (its better depth
+  root) matches the image at least as well as that best, and ``match gap`` the mean of the
+  truth's match minus the best's: negative, the appearance model prefers what it found (over
+  all frames the best of hundreds of draws near the truth outscores the truth itself by a
+  little: the noise of the pixels scored, which is why only the missed frames count);
+* ``total >=`` / ``total gap``: over all frames, the same for the score with the priors, which
+  ranks the candidates.
+
+With ``--score-only`` the truth is scored but never chosen, so the track is the tracker's own
+(but for the one random draw the offer replaces). A truth that matches better but is not
+chosen without the offer is lost to the search (more or wider candidates would find it) or to
+the priors (``total gap``); a truth that matches worse than what is chosen is lost to the model
+(no search helps).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from torchtrack.errors import UserError  # noqa: E402
+
+COLUMNS = ("frame", "joint", "parent_u", "parent_v", "u", "v", "match_near", "match_far",
+           "total_near", "total_far", "best_u", "best_v", "best_match", "best_total")
+LOST_PX = 10.0      # a pass whose best candidate lies this far from the truth missed it
+
+
+def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
+    """Per probed joint index, over each frame's first row: ``frames``, ``err`` (tracked),
+    ``err_truth`` (the offer), ``missed`` (the share of frames whose best other candidate lies
+    ``LOST_PX`` or more from the truth), over those frames ``match_ge`` (the share where the
+    truth's better root matches at least as well as that best) and ``match_gap`` (the mean of
+    the truth's match minus the best's; None without such frames), and over all frames
+    ``total_ge`` and ``total_gap``, the same for the score with the priors.
+
+    ``rows``: ``(R, 14)`` as :data:`COLUMNS`; ``truth`` / ``tracked``: ``(F, J, 2)`` by frame."""
+    out = {}
+    for j in sorted({int(x) for x in rows[:, 1]}):
+        mine = rows[rows[:, 1] == j]
+        _, first = np.unique(mine[:, 0], return_index=True)
+        r = mine[first]
+        f = r[:, 0].astype(int)
+        match, total = r[:, 6:8].max(1), r[:, 8:10].max(1)
+        missed = np.linalg.norm(r[:, 10:12] - truth[f, j], axis=-1) >= LOST_PX
+        out[j] = {"frames": len(r),
+                  "err": float(np.linalg.norm(tracked[f, j] - truth[f, j], axis=-1).mean()),
+                  "err_truth": float(np.linalg.norm(r[:, 4:6] - truth[f, j], axis=-1).mean()),
+                  "missed": float(missed.mean()),
+                  "match_ge": (float((match >= r[:, 12])[missed].mean()) if missed.any()
+                               else None),
+                  "match_gap": (float((match - r[:, 12])[missed].mean()) if missed.any()
+                                else None),
+                  "total_ge": float((total >= r[:, 13]).mean()),
+                  "total_gap": float((total - r[:, 13]).mean())}
+    return out
+
+
+def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed: int,
+          end: int | None, take: bool) -> dict:
+    """Track ``seq`` with the truth of ``joints`` offered; writes ``out`` and returns
+    :func:`summarise`'s table keyed by joint name."""
+    import torch
+
+    from torchtrack.annotation import load_init
+    from torchtrack.config import load_config
+    from torchtrack.metrics import read_ground_truth
+    from torchtrack.results import ResultsWriter
+    from torchtrack.run import WorkScale
+    from torchtrack.skeleton import JOINTS
+    from torchtrack.tracker import TruthProbe, build_tracker, focal_from_annotation
+    from torchtrack.video import VideoReader
+
+    unknown = [name for name in joints if name not in JOINTS]
+    if unknown or not joints:
+        raise UserError(f"--joints takes names of {', '.join(JOINTS)}; got {','.join(joints)}")
+    if not (seq / "video.mp4").exists() or not (seq / "INIT.json").exists():
+        raise UserError(f"{seq} is not a sequence folder (video.mp4, INIT.json, gt/)")
+    gt, _ = read_ground_truth(seq)
+    config = load_config(config_path, seed=seed).replace(ensemble=1)
+    torch.set_num_threads(1)
+    reader = VideoReader(seq / "video.mp4")
+    ann = load_init(seq / "INIT.json", reader.size)
+    work = WorkScale.of(reader.size, config.work_width)
+    last = int(gt.frames.max()) + 1
+    truth = np.full((last, len(JOINTS), 2), np.nan)
+    truth[gt.frames] = gt.joints2d
+    truth_work = work.to_work(truth)
+    tracker = build_tracker(config)
+    tracker.probe = TruthProbe(truth_work, frozenset(JOINTS.index(n) for n in joints), take)
+    focal, _ = focal_from_annotation(work.annotation(ann), work.size, config)
+    tracked = np.full_like(truth, np.nan)
+    out.mkdir(parents=True, exist_ok=True)
+    stop = min(last, end) if end is not None else last
+    t0 = time.perf_counter()
+    with ResultsWriter(out) as writer:
+        state = model = None
+        for f, frame in reader.frames(ann.frame, stop):
+            if model is None:
+                model, state = tracker.initialise(work.frame(frame), work.annotation(ann),
+                                                  focal)
+            else:
+                state = tracker.step(model, state, work.frame(frame))
+            j2, j3, angles, scores = tracker.outputs(model, state)
+            j2 = work.to_video(j2)
+            writer.write(f, j2, j3, angles, scores)
+            tracked[f] = j2
+            if f % 25 == 0:
+                rate = (f - ann.frame + 1) / max(time.perf_counter() - t0, 1e-9)
+                print(f"probe_truth.py: frame {f}/{stop} ({rate:.1f} fps)", file=sys.stderr)
+    rows = np.array(tracker.probe.rows, dtype=np.float64).reshape(-1, len(COLUMNS))
+    for col in (2, 4, 10):                          # parent, offer, best: video pixels
+        rows[:, col:col + 2] = work.to_video(rows[:, col:col + 2])
+    with open(out / "probe.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        for row in rows:
+            w.writerow([int(row[0]), JOINTS[int(row[1])]] + [f"{x:.4f}" for x in row[2:]])
+    table = summarise(rows, truth, tracked)
+    return {JOINTS[j]: v for j, v in table.items()}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="probe_truth.py", description=__doc__.splitlines()[0])
+    p.add_argument("seq", help="a sequence folder: video.mp4, INIT.json, gt/")
+    p.add_argument("out", help="folder for probe.csv and the run's joints2d.csv")
+    p.add_argument("--joints", required=True, help="comma-separated joint names (r_wrist,...)")
+    p.add_argument("--config", help="YAML settings (default: the defaults; one tracker)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--end", type=int, help="frame after the last one tracked")
+    p.add_argument("--score-only", action="store_true",
+                   help="score the truth but never choose it (the tracker's own track)")
+    args = p.parse_args(argv)
+    try:
+        table = probe(Path(args.seq), Path(args.out), [n for n in args.joints.split(",") if n],
+                      args.config, args.seed, args.end, take=not args.score_only)
+    except UserError as e:
+        print(f"probe_truth.py: error: {e}", file=sys.stderr)
+        return 2
+    def f(x, fmt):
+        return "-" if x is None else format(x, fmt)
+    print(f"{'joint':<11} {'frames':>6} {'err':>6} {'err truth':>9} {'missed':>6} "
+          f"{'match >=':>8} {'match gap':>9} {'total >=':>8} {'total gap':>9}")
+    for name, r in table.items():
+        print(f"{name:<11} {r['frames']:>6} {r['err']:>6.1f} {r['err_truth']:>9.1f} "
+              f"{r['missed']:>6.2f} {f(r['match_ge'], '.2f'):>8} {f(r['match_gap'], '+.3f'):>9} "
+              f"{r['total_ge']:>8.2f} {r['total_gap']:>+9.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
