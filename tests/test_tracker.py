@@ -1046,3 +1046,27 @@ def test_truth_probe_offers_the_truth_and_takes_it_only_when_told(sequence):
     taken, _ = _probed(config, sequence, truth, True, frames)
     assert not np.array_equal(taken, own)
 
+
+
+def test_truth_probe_offers_only_the_joints_probed():
+    """Of a pair placed together, only the probed joint's draw 1 becomes the truth (closed
+    form: its direction from each parent hypothesis, its distance over the bone's reach, at
+    most 1); the other side's draws, and every other draw, stay as drawn."""
+    from torchtrack.tracker import TruthProbe
+
+    r, l = JOINTS.index("r_wrist"), JOINTS.index("l_wrist")
+    truth = np.zeros((3, len(JOINTS), 2))
+    truth[2, r], truth[2, l] = (13.0, 24.0), (50.0, 50.0)
+    probe = TruthProbe(truth, frozenset({r}))
+    parent = torch.tensor([[[10.0, 20.0], [13.0, 14.0]], [[0.0, 0.0], [1.0, 1.0]]])  # (G, B, 2)
+    max_px = torch.tensor([[10.0, 5.0], [10.0, 10.0]])
+    theta, ratio = torch.rand(2, 2, 4), torch.rand(2, 2, 4)
+    before = theta.clone(), ratio.clone()
+    assert probe.offer(2, (r, l), parent, max_px, theta, ratio) == 2
+    torch.testing.assert_close(theta[0, :, 1], torch.tensor([math.atan2(4, 3), math.pi / 2]))
+    torch.testing.assert_close(ratio[0, :, 1], torch.tensor([0.5, 1.0]))   # 5 / 10; 10 / 5 -> 1
+    keep = torch.ones(2, 2, 4, dtype=torch.bool)
+    keep[0, :, 1] = False
+    assert torch.equal(theta[keep], before[0][keep]) and torch.equal(ratio[keep], before[1][keep])
+    assert probe.offer(2, (l,), parent[1:], max_px[1:], theta[1:], ratio[1:]) is None
+    assert probe.offer(3, (r, l), parent, max_px, theta, ratio) is None      # past the truth

@@ -1550,8 +1550,9 @@ class TruthProbe:
             farther, best u, best v, best match, best total)``: the offered candidate's about
             the best parent hypothesis (the truth, or where the bone cannot reach it from that
             parent the nearest point it can), the best over all candidates but the offered
-            ones (the pass's best, before the fine pass refines it); a
-            frame's later passes (a pair placed again, a restart) add rows after its first.
+            ones (the pass's best, before the fine pass refines it); a frame's later passes (a
+            pair placed again, a restart) add rows after its first. Where a pair is placed
+            together and only one of it is probed, the other is drawn as ever.
     """
     truth: np.ndarray
     joints: frozenset
@@ -1560,36 +1561,39 @@ class TruthProbe:
 
     def offer(self, frame: int, joints: tuple[int, ...], parent_uv: torch.Tensor,
               max_px: torch.Tensor, theta: torch.Tensor, ratio: torch.Tensor) -> int | None:
-        """Write the truth into draw 1 of ``theta`` / ``ratio`` ``(G, B, n)`` in place where
-        ``joints`` hold a probed joint at a frame with truth; returns ``frame`` or None."""
-        if (frame >= len(self.truth) or not self.joints.intersection(joints)
-                or not np.isfinite(self.truth[frame][list(joints)]).all()):
+        """Write the truth into draw 1 of ``theta`` / ``ratio`` ``(G, B, n)`` in place for the
+        probed ones of ``joints`` at a frame with truth; returns ``frame`` or None."""
+        rows = self._probed(joints)
+        if frame >= len(self.truth) or not rows:
             return None
-        true = parent_uv.new_tensor(self.truth[frame][list(joints)])           # (G, 2)
-        d = true[:, None, :] - parent_uv                                        # (G, B, 2)
-        theta[..., 1] = torch.atan2(d[..., 1], d[..., 0])
-        ratio[..., 1] = _clamp_ratio(torch.linalg.vector_norm(d, dim=-1) / max_px)
+        true = self.truth[frame][[joints[g] for g in rows]]
+        if not np.isfinite(true).all():
+            return None
+        d = parent_uv.new_tensor(true)[:, None, :] - parent_uv[rows]             # (G', B, 2)
+        theta[rows, :, 1] = torch.atan2(d[..., 1], d[..., 0])
+        ratio[rows, :, 1] = _clamp_ratio(torch.linalg.vector_norm(d, dim=-1) / max_px[rows])
         return frame
 
     def record(self, frame: int, joints: tuple[int, ...], parent_uv: torch.Tensor,
                cand_uv: torch.Tensor, match: torch.Tensor, total: torch.Tensor) -> torch.Tensor:
         """Record draw 1's scores (``match``, ``total`` ``(G, B, 2, n)``; ``parent_uv`` ``(G, B,
-        2)``, ``cand_uv`` ``(G, B, n, 2)``); returns ``total``, the offered draw put out of
+        2)``, ``cand_uv`` ``(G, B, n, 2)``); returns ``total``, the offered draws put out of
         reach unless ``take``."""
-        offered = torch.zeros(total.shape[-1], dtype=torch.bool, device=total.device)
-        offered[1] = True
-        others = total.masked_fill(offered, -math.inf)
-        for gi, j in enumerate(joints):
-            if j not in self.joints:
-                continue
-            best = int(torch.argmax(others[gi]))
-            self.rows.append((frame, j, *parent_uv[gi, 0].tolist(), *cand_uv[gi, 0, 1].tolist(),
-                              *match[gi, 0, :, 1].tolist(), *total[gi, 0, :, 1].tolist(),
-                              *cand_uv[gi].unsqueeze(1).expand(-1, 2, -1, -1).reshape(-1, 2)[
-                                  best].tolist(),
-                              float(match[gi].reshape(-1)[best]),
-                              float(others[gi].reshape(-1)[best])))
+        rows = self._probed(joints)
+        others = total.clone()
+        others[rows, ..., 1] = -math.inf
+        for g in rows:
+            best = int(torch.argmax(others[g]))
+            best_uv = cand_uv[g].unsqueeze(1).expand(-1, 2, -1, -1).reshape(-1, 2)[best]
+            self.rows.append((frame, joints[g], *parent_uv[g, 0].tolist(),
+                              *cand_uv[g, 0, 1].tolist(), *match[g, 0, :, 1].tolist(),
+                              *total[g, 0, :, 1].tolist(), *best_uv.tolist(),
+                              float(match[g].reshape(-1)[best]),
+                              float(others[g].reshape(-1)[best])))
         return total if self.take else others
+
+    def _probed(self, joints: tuple[int, ...]) -> list[int]:
+        return [g for g, j in enumerate(joints) if j in self.joints]
 
 
 def build_tracker(config: TrackerConfig | None = None):
