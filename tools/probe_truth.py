@@ -112,8 +112,11 @@ def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed
     tracker.probe = TruthProbe(truth_work, frozenset(JOINTS.index(n) for n in joints), take)
     focal, _ = focal_from_annotation(work.annotation(ann), work.size, config)
     tracked = np.full_like(truth, np.nan)
-    out.mkdir(parents=True, exist_ok=True)
     stop = min(last, end) if end is not None else last
+    if stop <= ann.frame + 1:
+        raise UserError(f"nothing to probe: --end must be above {ann.frame + 1} (the annotated "
+                        f"frame is {ann.frame}, the truth has {last} frames)")
+    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with ResultsWriter(out) as writer:
         state = model = None
