@@ -309,16 +309,28 @@ def test_probe_truth_summary_closed_form():
     tracked[1, 6] = (3.0, 4.0)                                  # 5 px off at frame 1
     tracked[2, 6] = (6.0, 8.0)                                  # on the truth at frame 2
     rows = np.array([
-        # frame joint parent  u  v  m_near m_far t_near t_far best u v best_m best_t
-        [1, 6, 1, 1, 0.0, 0.0, 0.5, 0.7, 0.1, 0.3, 30, 40, 0.6, 0.4],    # missed (50 px)
-        [1, 6, 1, 1, 9.0, 9.0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0.9, 0.9],      # a later pass: ignored
-        [2, 6, 1, 1, 6.0, 8.0, 0.2, 0.1, 0.5, 0.2, 6, 8, 0.4, 0.2],      # found (0 px)
-        [3, 6, 1, 1, 0.0, 10., 0.2, 0.3, 0.1, 0.0, 0, 12, 0.5, 0.3]])    # missed (12 px)
+        # frame joint parent  u  v  m_near m_far t_near t_far best u v best_m best_t, then
+        # motion, length, depth: the truth's, the best's
+        [1, 6, 1, 1, 0.0, 0.0, 0.5, 0.7, 0.1, 0.3, 30, 40, 0.6, 0.4,
+         0.3, 0.1, 0.0, 0.0, 0.1, 0.0],                          # missed (50 px)
+        [1, 6, 1, 1, 9.0, 9.0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0.9, 0.9,
+         0.0, 0.0, 0.0, 0.0, 0.0, 0.0],                          # a later pass: ignored
+        [2, 6, 1, 1, 6.0, 8.0, 0.2, 0.1, 0.5, 0.2, 6, 8, 0.4, 0.2,
+         0.0, 0.1, 0.0, 0.3, 0.0, 0.0],                          # found (0 px)
+        [3, 6, 1, 1, 0.0, 10., 0.2, 0.3, 0.1, 0.0, 0, 12, 0.5, 0.3,
+         0.2, 0.2, 0.1, 0.0, 0.0, 0.0]])                         # missed (12 px)
     r = probe_truth.summarise(rows, truth, tracked)[6]
     assert r["frames"] == 3 and r["missed"] == pytest.approx(2 / 3)
     assert r["err"] == pytest.approx(5 / 3) and r["err_truth"] == pytest.approx(10 / 3)
     assert r["match_ge"] == pytest.approx(0.5) and r["match_gap"] == pytest.approx(-0.05)
     assert r["total_ge"] == pytest.approx(1 / 3) and r["total_gap"] == pytest.approx(0.0)
+    # The priors' cost to the truth's better root beyond the best's: frame 1 (0.7 - 0.3) -
+    # (0.6 - 0.4) = 0.2, frame 2 (0.2 - 0.5) - (0.4 - 0.2) = -0.5, frame 3 0.1 - 0.2 = -0.1;
+    # of it the motion prior's 0.2, -0.1, 0.0, the foreshortening's 0, -0.3, 0.1, the
+    # depth's 0.1, 0, 0.
+    assert r["motion"] == pytest.approx(0.1 / 3) and r["length"] == pytest.approx(-0.2 / 3)
+    assert r["depth"] == pytest.approx(0.1 / 3)
+    assert r["other"] == pytest.approx(-0.4 / 3 - 0.1 / 3 + 0.2 / 3 - 0.1 / 3)
 
 
 def test_probe_truth_bad_input_exits_2(tmp_path, capsys):

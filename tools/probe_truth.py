@@ -21,7 +21,9 @@ over the frames probed (a frame's first pass):
   all frames the best of hundreds of draws near the truth outscores the truth itself by a
   little: the noise of the pixels scored, which is why only the missed frames count);
 * ``total >=`` / ``total gap``: over all frames, the same for the score with the priors, which
-  ranks the candidates.
+  ranks the candidates; ``motion``, ``length``, ``depth``, ``other``: what the motion prior,
+  the prior on a bone's change of foreshortening, the depth continuity and the rest (joint
+  limits, torso stiffness, ...) cost the truth beyond the best, on average.
 
 With ``--score-only`` the truth is scored but never chosen, so the track is the tracker's own
 (but for the one random draw the offer replaces). A truth that matches better but is not
@@ -44,7 +46,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from torchtrack.errors import UserError  # noqa: E402
 
 COLUMNS = ("frame", "joint", "parent_u", "parent_v", "u", "v", "match_near", "match_far",
-           "total_near", "total_far", "best_u", "best_v", "best_match", "best_total")
+           "total_near", "total_far", "best_u", "best_v", "best_match", "best_total",
+           "motion", "best_motion", "length", "best_length", "depth", "best_depth")
+PRIORS = ("motion", "length", "depth")      # TruthProbe's PROBED_PRIORS, in its order
 LOST_PX = 10.0      # a pass whose best candidate lies this far from the truth missed it
 
 
@@ -54,9 +58,12 @@ def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
     ``LOST_PX`` or more from the truth), over those frames ``match_ge`` (the share where the
     truth's better root matches at least as well as that best) and ``match_gap`` (the mean of
     the truth's match minus the best's; None without such frames), and over all frames
-    ``total_ge`` and ``total_gap``, the same for the score with the priors.
+    ``total_ge`` and ``total_gap``, the same for the score with the priors, and what the
+    priors cost the truth (its better-scoring root) beyond the best: ``motion``, ``length``
+    (the foreshortening change), ``depth`` and ``other`` (the rest: joint limits, torso
+    stiffness, girdle, a bone too short for the candidate).
 
-    ``rows``: ``(R, 14)`` as :data:`COLUMNS`; ``truth`` / ``tracked``: ``(F, J, 2)`` by frame."""
+    ``rows``: ``(R, 20)`` as :data:`COLUMNS`; ``truth`` / ``tracked``: ``(F, J, 2)`` by frame."""
     out = {}
     for j in sorted({int(x) for x in rows[:, 1]}):
         mine = rows[rows[:, 1] == j]
@@ -75,6 +82,11 @@ def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
                                 else None),
                   "total_ge": float((total >= r[:, 13]).mean()),
                   "total_gap": float((total - r[:, 13]).mean())}
+        root = r[:, 8:10].argmax(1)
+        priors = (r[:, 6:8] - r[:, 8:10])[np.arange(len(r)), root] - (r[:, 12] - r[:, 13])
+        for k, name in enumerate(PRIORS):
+            out[j][name] = float((r[:, 14 + 2 * k] - r[:, 15 + 2 * k]).mean())
+        out[j]["other"] = float(priors.mean()) - sum(out[j][name] for name in PRIORS)
     return out
 
 
@@ -165,11 +177,13 @@ def main(argv=None) -> int:
     def f(x, fmt):
         return "-" if x is None else format(x, fmt)
     print(f"{'joint':<11} {'frames':>6} {'err':>6} {'err truth':>9} {'missed':>6} "
-          f"{'match >=':>8} {'match gap':>9} {'total >=':>8} {'total gap':>9}")
+          f"{'match >=':>8} {'match gap':>9} {'total >=':>8} {'total gap':>9}"
+          + "".join(f" {name:>7}" for name in PRIORS + ("other",)))
     for name, r in table.items():
         print(f"{name:<11} {r['frames']:>6} {r['err']:>6.1f} {r['err_truth']:>9.1f} "
               f"{r['missed']:>6.2f} {f(r['match_ge'], '.2f'):>8} {f(r['match_gap'], '+.3f'):>9} "
-              f"{r['total_ge']:>8.2f} {r['total_gap']:>+9.3f}")
+              f"{r['total_ge']:>8.2f} {r['total_gap']:>+9.3f}"
+              + "".join(f" {r[name]:>+7.3f}" for name in PRIORS + ("other",)))
     return 0
 
 

@@ -998,8 +998,9 @@ class Tracker(nn.Module):
         # (where the two roots meet) comes out on the other side, as limbs do.
         dz_pred = state.cam[jt, 2] - state.cam[it, 2] + 0.8 * state.dz_vel[jt]
         z2d = ((dz - dz_pred[:, None, None, None]) / (0.3 * length)[:, None, None, None]) ** 2
-        total = (match.view(g, b, 2, n) - cfg.w_motion * _bounded(d2)
-                 - w_length * _bounded(l2) - cfg.w_depth * _bounded(z2d))
+        priors = {"motion": cfg.w_motion * _bounded(d2), "length": w_length * _bounded(l2),
+                  "depth": cfg.w_depth * _bounded(z2d)}
+        total = match.view(g, b, 2, n) - priors["motion"] - priors["length"] - priors["depth"]
         total = total - 0.3 * (~feasible)[:, :, None, :].to(dt)
         if leg is not None and cfg.w_limits > 0:
             unit = bone / length[:, None, None, None, None]
@@ -1023,7 +1024,7 @@ class Tracker(nn.Module):
             total = total - 0.1 * cfg.torso_stiffness * _bounded(da.sum(-1))
         if probed is not None:
             total = self.probe.record(probed, joints, parent_uv, cand_uv,
-                                      match.view(g, b, 2, n), total)
+                                      match.view(g, b, 2, n), priors, total)
         theta_f = theta[:, :, None].expand(g, b, 2, n)
         return _Placed(uv_flat.reshape(m, 2), cam_j.reshape(m, 3), r_glob.reshape(m, 3, 3),
                        ang.reshape(m, 3), total.reshape(m), match, theta_f.reshape(m),
@@ -1531,6 +1532,9 @@ def _square_offsets(radius: int, device: torch.device, dtype: torch.dtype) -> to
     return _OFFSETS[key]
 
 
+PROBED_PRIORS = ("motion", "length", "depth")    # the priors whose costs TruthProbe records
+
+
 @dataclass
 class TruthProbe:
     """A developer's diagnostic (beyond the paper): is a joint lost to the search or to the
@@ -1547,7 +1551,9 @@ class TruthProbe:
             as it would without the truth, but for the one draw it replaces).
         rows: one per probed joint and coarse pass: ``(frame, joint, parent u, parent v,
             offered u, offered v, match nearer root, match farther root, total nearer, total
-            farther, best u, best v, best match, best total)``: the offered candidate's about
+            farther, best u, best v, best match, best total, then for the motion,
+            foreshortening and depth priors (:data:`PROBED_PRIORS`) each its cost to the offer
+            at its better-scoring root and to the best)``: the offered candidate's about
             the best parent hypothesis (the truth, or where the bone cannot reach it from that
             parent the nearest point it can), the best over all candidates but the offered
             ones (the pass's best, before the fine pass refines it); a frame's later passes (a
@@ -1575,21 +1581,26 @@ class TruthProbe:
         return frame
 
     def record(self, frame: int, joints: tuple[int, ...], parent_uv: torch.Tensor,
-               cand_uv: torch.Tensor, match: torch.Tensor, total: torch.Tensor) -> torch.Tensor:
-        """Record draw 1's scores (``match``, ``total`` ``(G, B, 2, n)``; ``parent_uv`` ``(G, B,
-        2)``, ``cand_uv`` ``(G, B, n, 2)``); returns ``total``, the offered draws put out of
-        reach unless ``take``."""
+               cand_uv: torch.Tensor, match: torch.Tensor, priors: dict,
+               total: torch.Tensor) -> torch.Tensor:
+        """Record draw 1's scores (``match``, ``total`` and the costs ``priors[name]`` of
+        :data:`PROBED_PRIORS`, each ``(G, B, 2, n)``; ``parent_uv`` ``(G, B, 2)``, ``cand_uv``
+        ``(G, B, n, 2)``); returns ``total``, the offered draws put out of reach unless
+        ``take``."""
         rows = self._probed(joints)
         others = total.clone()
         others[rows, ..., 1] = -math.inf
         for g in rows:
             best = int(torch.argmax(others[g]))
             best_uv = cand_uv[g].unsqueeze(1).expand(-1, 2, -1, -1).reshape(-1, 2)[best]
+            root = int(torch.argmax(total[g, 0, :, 1]))
             self.rows.append((frame, joints[g], *parent_uv[g, 0].tolist(),
                               *cand_uv[g, 0, 1].tolist(), *match[g, 0, :, 1].tolist(),
                               *total[g, 0, :, 1].tolist(), *best_uv.tolist(),
                               float(match[g].reshape(-1)[best]),
-                              float(others[g].reshape(-1)[best])))
+                              float(others[g].reshape(-1)[best]),
+                              *(float(x) for name in PROBED_PRIORS for x in (
+                                  priors[name][g, 0, root, 1], priors[name][g].reshape(-1)[best]))))
         return total if self.take else others
 
     def _probed(self, joints: tuple[int, ...]) -> list[int]:
