@@ -44,11 +44,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from torchtrack.errors import UserError  # noqa: E402
+from torchtrack.tracker import PROBED_PRIORS as PRIORS  # noqa: E402
 
-COLUMNS = ("frame", "joint", "parent_u", "parent_v", "u", "v", "match_near", "match_far",
-           "total_near", "total_far", "best_u", "best_v", "best_match", "best_total",
-           "motion", "best_motion", "length", "best_length", "depth", "best_depth")
-PRIORS = ("motion", "length", "depth")      # TruthProbe's PROBED_PRIORS, in its order
+COLUMNS = (("frame", "joint", "parent_u", "parent_v", "u", "v", "match_near", "match_far",
+            "total_near", "total_far", "best_u", "best_v", "best_match", "best_total")
+           + tuple(c for name in PRIORS for c in (name, f"best_{name}")))
 LOST_PX = 10.0      # a pass whose best candidate lies this far from the truth missed it
 
 
@@ -63,7 +63,7 @@ def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
     (the foreshortening change), ``depth`` and ``other`` (the rest: joint limits, torso
     stiffness, girdle, a bone too short for the candidate).
 
-    ``rows``: ``(R, 20)`` as :data:`COLUMNS`; ``truth`` / ``tracked``: ``(F, J, 2)`` by frame."""
+    ``rows``: ``(R, 14 + 2 * len(PRIORS))`` as :data:`COLUMNS`; ``truth`` / ``tracked``: ``(F, J, 2)`` by frame."""
     out = {}
     for j in sorted({int(x) for x in rows[:, 1]}):
         mine = rows[rows[:, 1] == j]
