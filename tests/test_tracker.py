@@ -43,7 +43,7 @@ def sequence(tmp_path_factory) -> dict:
     reader = VideoReader(seq / "video.mp4")
     frames = [img for _, img in reader.frames()]
     return {"frames": frames, "ann": load_init(seq / "INIT.json", reader.size),
-            "gt": read_results(seq / "gt"), "size": reader.size}
+            "gt": read_results(seq / "gt"), "size": reader.size, "path": seq}
 
 
 def run(config: TrackerConfig, seq: dict, frames: int | None = None, device="cpu",
@@ -1070,3 +1070,37 @@ def test_truth_probe_offers_only_the_joints_probed():
     assert torch.equal(theta[keep], before[0][keep]) and torch.equal(ratio[keep], before[1][keep])
     assert probe.offer(2, (l,), parent[1:], max_px[1:], theta[1:], ratio[1:]) is None
     assert probe.offer(3, (r, l), parent, max_px, theta, ratio) is None      # past the truth
+
+
+def test_probe_truth_writes_its_table_rows_and_picture(sequence, tmp_path, capsys):
+    """``tools/probe_truth.py`` on a sequence folder: one row per coarse pass of the joints
+    named (its header ``COLUMNS``), the run's rows, the picture, and a
+    printed line per joint."""
+    import csv
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import probe_truth
+
+    out = tmp_path / "probe"
+    assert probe_truth.main([str(sequence["path"]), str(out), "--joints", "r_wrist,l_knee",
+                             "--end", "6", "--score-only", "--config", _tiny_yaml(tmp_path)]) == 0
+    with open(out / "probe.csv") as fh:
+        table = list(csv.reader(fh))
+    assert tuple(table[0]) == probe_truth.COLUMNS
+    assert {row[1] for row in table[1:]} == {"r_wrist", "l_knee"}
+    assert {int(row[0]) for row in table[1:]} == set(range(1, 6))
+    assert read_results(out).frames.tolist() == list(range(6))
+    assert (out / "probe.png").stat().st_size > 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[0].split()[0] == "joint" and {line.split()[0] for line in printed[1:]} == {
+        "r_wrist", "l_knee"}
+
+
+def _tiny_yaml(folder) -> str:
+    path = folder / "tiny.yaml"
+    path.write_text("".join(f"{k}: {v}\n" for k, v in (
+        ("candidates", 32), ("root_candidates", 16), ("template_pixels", 64),
+        ("eval_pixels", 32))))
+    return str(path)

@@ -8,8 +8,9 @@ Tracks ``SEQ/video.mp4`` from ``SEQ/INIT.json`` with one tracker (whatever ``ens
 config says) and, in each coarse pass of the joints named, offers their true position from
 ``SEQ/gt/joints2d.csv`` as one more candidate (about every parent hypothesis, both depth roots;
 :class:`torchtrack.tracker.TruthProbe`). Writes ``OUTDIR/probe.csv`` (a row per joint and
-coarse pass) and ``OUTDIR/joints2d.csv`` (the run's raw rows, unsmoothed), and prints per joint,
-over the frames probed (a frame's first pass):
+coarse pass), ``OUTDIR/probe.png`` (per joint over time: the truth's match, the best other
+candidate's, the run's error) and ``OUTDIR/joints2d.csv`` (the run's raw rows, unsmoothed), and
+prints per joint, over the frames probed (a frame's first pass):
 
 * ``err`` / ``err truth``: the joint's mean 2D error of this run and of the truth as offered
   (the offer lies on the truth unless the tracked parent is too far for the bone to reach it:
@@ -24,6 +25,9 @@ over the frames probed (a frame's first pass):
   ranks the candidates; ``motion``, ``length``, ``depth``, ``other``: what the motion prior,
   the prior on a bone's change of foreshortening, the depth continuity and the rest (joint
   limits, torso stiffness, ...) cost the truth beyond the best, on average.
+
+A joint's truth is offered from its tracked parent: where the parent is off, the segment to
+the true joint lies elsewhere and may match poorly (probe the parent too).
 
 With ``--score-only`` the truth is scored but never chosen, so the track is the tracker's own
 (but for the one random draw the offer replaces). A truth that matches better but is not
@@ -63,7 +67,8 @@ def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
     (the foreshortening change), ``depth`` and ``other`` (the rest: joint limits, torso
     stiffness, girdle, a bone too short for the candidate).
 
-    ``rows``: ``(R, 14 + 2 * len(PRIORS))`` as :data:`COLUMNS`; ``truth`` / ``tracked``: ``(F, J, 2)`` by frame."""
+    ``rows``: ``(R, 14 + 2 * len(PRIORS))`` as :data:`COLUMNS`; ``truth`` / ``tracked``:
+    ``(F, J, 2)`` by frame."""
     out = {}
     for j in sorted({int(x) for x in rows[:, 1]}):
         mine = rows[rows[:, 1] == j]
@@ -88,6 +93,42 @@ def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
             out[j][name] = float((r[:, 14 + 2 * k] - r[:, 15 + 2 * k]).mean())
         out[j]["other"] = float(priors.mean()) - sum(out[j][name] for name in PRIORS)
     return out
+
+
+def plot(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray, path: Path) -> None:
+    """Per probed joint over the frames (each frame's first pass): the truth's match and the
+    best other candidate's, and the joint's 2D error."""
+    from matplotlib.figure import Figure
+
+    from torchtrack.skeleton import JOINTS
+
+    joints = sorted({int(x) for x in rows[:, 1]})
+    fig = Figure(figsize=(12, 1.7 * len(joints) + 0.8), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(len(joints), 1, sharex=True))
+    for ax, j in zip(axes, joints):
+        mine = rows[rows[:, 1] == j]
+        r = mine[np.unique(mine[:, 0], return_index=True)[1]]
+        f = r[:, 0].astype(int)
+        ax.plot(f, r[:, 6:8].max(1), color="tab:green", lw=1, label="match of the truth")
+        ax.plot(f, r[:, 12], color="tab:gray", lw=1, label="match of the best other")
+        ax.set_ylim(0, 1)
+        ax.set_ylabel(f"{JOINTS[j]}\nmatch", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+        twin = ax.twinx()
+        err = np.linalg.norm(tracked[f, j] - truth[f, j], axis=-1)
+        twin.plot(f, err, color="tab:red", lw=1, label="2D error of the run (px)")
+        twin.set_ylim(0, max(40.0, float(np.nanmax(err)) * 1.05 if np.isfinite(err).any()
+                             else 40.0))
+        twin.set_ylabel("error px", fontsize=8, color="tab:red")
+        twin.tick_params(labelsize=7)
+        if ax is axes[0]:
+            twin.legend(loc="upper right", fontsize=7)
+    axes[0].legend(loc="upper left", fontsize=7)
+    axes[-1].set_xlabel("frame")
+    fig.suptitle("The truth offered: its match beside the best other candidate's, and the "
+                 "joint's error", fontsize=10)
+    fig.savefig(path, dpi=80)
 
 
 def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed: int,
@@ -154,6 +195,8 @@ def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed
         for row in rows:
             w.writerow([int(row[0]), JOINTS[int(row[1])]] + [f"{x:.4f}" for x in row[2:]])
     table = summarise(rows, truth, tracked)
+    if len(rows):
+        plot(rows, truth, tracked, out / "probe.png")
     return {JOINTS[j]: v for j, v in table.items()}
 
 
