@@ -1099,8 +1099,9 @@ def test_probe_truth_writes_its_table_rows_and_picture(sequence, tmp_path, capsy
 
 
 def _tiny_yaml(folder) -> str:
+    """``TINY`` as a YAML file (the fields it sets apart from the defaults)."""
     path = folder / "tiny.yaml"
-    path.write_text("".join(f"{k}: {v}\n" for k, v in (
-        ("candidates", 32), ("root_candidates", 16), ("template_pixels", 64),
-        ("eval_pixels", 32))))
+    default = TrackerConfig().to_dict()
+    path.write_text("".join(f"{k}: {v}\n" for k, v in TINY.to_dict().items()
+                            if v != default[k]))
     return str(path)

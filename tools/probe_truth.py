@@ -56,6 +56,12 @@ COLUMNS = (("frame", "joint", "parent_u", "parent_v", "u", "v", "match_near", "m
 LOST_PX = 10.0      # a pass whose best candidate lies this far from the truth missed it
 
 
+def _first_rows(rows: np.ndarray, joint: int) -> np.ndarray:
+    """``joint``'s rows, each frame's first (its regular coarse pass), in frame order."""
+    mine = rows[rows[:, 1] == joint]
+    return mine[np.unique(mine[:, 0], return_index=True)[1]]
+
+
 def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
     """Per probed joint index, over each frame's first row: ``frames``, ``err`` (tracked),
     ``err_truth`` (the offer), ``missed`` (the share of frames whose best other candidate lies
@@ -71,9 +77,7 @@ def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
     ``(F, J, 2)`` by frame."""
     out = {}
     for j in sorted({int(x) for x in rows[:, 1]}):
-        mine = rows[rows[:, 1] == j]
-        _, first = np.unique(mine[:, 0], return_index=True)
-        r = mine[first]
+        r = _first_rows(rows, j)
         f = r[:, 0].astype(int)
         match, total = r[:, 6:8].max(1), r[:, 8:10].max(1)
         missed = np.linalg.norm(r[:, 10:12] - truth[f, j], axis=-1) >= LOST_PX
@@ -106,8 +110,7 @@ def plot(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray, path: Path) -
     fig = Figure(figsize=(12, 1.7 * len(joints) + 0.8), layout="constrained")
     axes = np.atleast_1d(fig.subplots(len(joints), 1, sharex=True))
     for ax, j in zip(axes, joints):
-        mine = rows[rows[:, 1] == j]
-        r = mine[np.unique(mine[:, 0], return_index=True)[1]]
+        r = _first_rows(rows, j)
         f = r[:, 0].astype(int)
         ax.plot(f, r[:, 6:8].max(1), color="tab:green", lw=1, label="match of the truth")
         ax.plot(f, r[:, 12], color="tab:gray", lw=1, label="match of the best other")
@@ -160,15 +163,15 @@ def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed
     last = int(gt.frames.max()) + 1
     truth = np.full((last, len(JOINTS), 2), np.nan)
     truth[gt.frames] = gt.joints2d
+    stop = min(last, end) if end is not None else last
+    if stop <= ann.frame + 1:
+        raise UserError(f"nothing to probe: --end must be above {ann.frame + 1} (the annotated "
+                        f"frame is {ann.frame}, the truth has {last} frames)")
     truth_work = work.to_work(truth)
     tracker = build_tracker(config)
     tracker.probe = TruthProbe(truth_work, frozenset(JOINTS.index(n) for n in joints), take)
     focal, _ = focal_from_annotation(work.annotation(ann), work.size, config)
     tracked = np.full_like(truth, np.nan)
-    stop = min(last, end) if end is not None else last
-    if stop <= ann.frame + 1:
-        raise UserError(f"nothing to probe: --end must be above {ann.frame + 1} (the annotated "
-                        f"frame is {ann.frame}, the truth has {last} frames)")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with ResultsWriter(out) as writer:
@@ -203,7 +206,7 @@ def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="probe_truth.py", description=__doc__.splitlines()[0])
     p.add_argument("seq", help="a sequence folder: video.mp4, INIT.json, gt/")
-    p.add_argument("out", help="folder for probe.csv and the run's joints2d.csv")
+    p.add_argument("out", help="folder for probe.csv, probe.png and the run's rows")
     p.add_argument("--joints", required=True, help="comma-separated joint names (r_wrist,...)")
     p.add_argument("--config", help="YAML settings (default: the defaults; one tracker)")
     p.add_argument("--seed", type=int, default=0)
@@ -217,6 +220,7 @@ def main(argv=None) -> int:
     except UserError as e:
         print(f"probe_truth.py: error: {e}", file=sys.stderr)
         return 2
+
     def f(x, fmt):
         return "-" if x is None else format(x, fmt)
     print(f"{'joint':<11} {'frames':>6} {'err':>6} {'err truth':>9} {'missed':>6} "
