@@ -302,24 +302,33 @@ def test_run_suite_tracker_lists(tmp_path, capsys):
 
 def test_probe_truth_summary_closed_form():
     """``summarise`` keeps each frame's first row and compares the truth's better root with
-    the best other candidate; errors are the tracked and the offered positions' distances."""
-    truth = np.zeros((4, 16, 2))
+    the best other candidate; errors are the tracked and the offered positions' distances; the
+    match's terms are compared over the missed frames only."""
+    truth = np.zeros((5, 16, 2))
     truth[2, 6] = (6.0, 8.0)
-    tracked = np.zeros((4, 16, 2))
+    tracked = np.zeros((5, 16, 2))
     tracked[1, 6] = (3.0, 4.0)                                  # 5 px off at frame 1
     tracked[2, 6] = (6.0, 8.0)                                  # on the truth at frame 2
     rows = np.array([
         # frame joint parent  u  v  m_near m_far t_near t_far best u v best_m best_t, then
-        # motion, length, depth: the truth's, the best's
+        # motion, length, depth, then hist, layout, coverage, foreground, edge: the truth's,
+        # the best's
         [1, 6, 1, 1, 0.0, 0.0, 0.5, 0.7, 0.1, 0.3, 30, 40, 0.6, 0.4,
-         0.3, 0.1, 0.0, 0.0, 0.1, 0.0],                          # missed (50 px)
+         0.3, 0.1, 0.0, 0.0, 0.1, 0.0,
+         0.5, 0.9, 0.2, 0.4, 1.0, 1.0, 0.9, 0.5, 0.1, 0.1],     # missed (50 px)
         [1, 6, 1, 1, 9.0, 9.0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0.9, 0.9,
-         0.0, 0.0, 0.0, 0.0, 0.0, 0.0],                          # a later pass: ignored
+         0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+         9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0],     # a later pass: ignored
         [2, 6, 1, 1, 6.0, 8.0, 0.2, 0.1, 0.5, 0.2, 6, 8, 0.4, 0.2,
-         0.0, 0.1, 0.0, 0.3, 0.0, 0.0],                          # found (0 px)
+         0.0, 0.1, 0.0, 0.3, 0.0, 0.0,
+         9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0],     # found (0 px): not a term's
         [3, 6, 1, 1, 0.0, 10., 0.2, 0.3, 0.1, 0.0, 0, 12, 0.5, 0.3,
-         0.2, 0.2, 0.1, 0.0, 0.0, 0.0]])                         # missed (12 px)
-    r = probe_truth.summarise(rows, truth, tracked)[6]
+         0.2, 0.2, 0.1, 0.0, 0.0, 0.0,
+         0.7, 0.7, 0.6, 0.2, 0.8, 1.0, 0.5, 0.7, 0.3, 0.1],     # missed (12 px)
+        [4, 6, 30, 1, 0.0, 10., 0.2, 0.3, 0.1, 0.0, 0, 12, 0.5, 0.3,
+         0.2, 0.2, 0.1, 0.0, 0.0, 0.0,
+         0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]])    # missed, its parent 30 px off
+    r = probe_truth.summarise(rows[:4], truth[:4], tracked[:4])[6]
     assert r["frames"] == 3 and r["missed"] == pytest.approx(2 / 3)
     assert r["err"] == pytest.approx(5 / 3) and r["err_truth"] == pytest.approx(10 / 3)
     assert r["match_ge"] == pytest.approx(0.5) and r["match_gap"] == pytest.approx(-0.05)
@@ -331,6 +340,15 @@ def test_probe_truth_summary_closed_form():
     assert r["motion"] == pytest.approx(0.1 / 3) and r["length"] == pytest.approx(-0.2 / 3)
     assert r["depth"] == pytest.approx(0.1 / 3)
     assert r["other"] == pytest.approx(-0.4 / 3 - 0.1 / 3 + 0.2 / 3 - 0.1 / 3)
+    # The match's terms over the missed frames 1 and 3 (their parent 1.4 px from its truth):
+    # the truth's minus the best's. Frame 4's parent (the right elbow) lies 30 px off: its
+    # terms do not count, it adds to the share of missed frames with the parent off.
+    assert r["parent_off"] == 0.0
+    full = probe_truth.summarise(rows, truth, tracked)[6]
+    assert full["parent_off"] == pytest.approx(1 / 3)
+    for terms in (r["terms"], full["terms"]):
+        assert terms == pytest.approx({"hist": -0.2, "layout": 0.1, "coverage": -0.1,
+                                       "foreground": 0.1, "edge": 0.1})
 
 
 def test_probe_truth_bad_input_exits_2(tmp_path, capsys):

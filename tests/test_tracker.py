@@ -1019,7 +1019,8 @@ def _probed(config: TrackerConfig, seq: dict, truth: np.ndarray, take: bool, fra
 
 def test_truth_probe_offers_the_truth_and_takes_it_only_when_told(sequence):
     """The probe offers the true wrist at the frame being tracked (on the truth wherever the
-    tracked elbow can reach it), one row per coarse pass; scored only (``take=False``), an
+    tracked elbow can reach it), one row per coarse pass, whose match terms give back the
+    truth's and the best's match; scored only (``take=False``), an
     offer changes nothing but the one draw it replaces, so any truth, even a wrong one, gives
     the same track; taken, the true one changes it."""
     frames, j = 12, JOINTS.index("r_wrist")
@@ -1038,7 +1039,20 @@ def test_truth_probe_offers_the_truth_and_takes_it_only_when_told(sequence):
     across = np.abs(to_offer[:, 0] * to_truth[:, 1] - to_offer[:, 1] * to_truth[:, 0])
     assert (across / np.linalg.norm(to_truth, axis=1) < 1e-3).all()
     assert ((along > 0.5) & (along < 1 + 1e-6)).all() and (along > 1 - 1e-6).any()
-    assert np.isfinite(first[:, 6:]).all() and (first[:, 6:8] >= 0).all()
+    assert np.isfinite(first[:, 6:20]).all() and (first[:, 6:8] >= 0).all()
+    # The terms recorded give back the match of the truth's better root and of the best
+    # (the tracker's combination, written out).
+    def combined(t):                        # (R, 5): hist, layout, coverage, foreground, edge
+        c = config
+        edge = np.nan_to_num(t[:, 4])
+        w_edge = np.where(np.isnan(t[:, 4]), 0.0, c.w_edge)
+        app = ((c.w_hist * t[:, 0] + c.w_layout * t[:, 1] + c.w_foreground * t[:, 3]
+                + w_edge * edge) / (c.w_hist + c.w_layout + c.w_foreground + w_edge))
+        return app * (0.4 + 0.6 * t[:, 2]) + c.hidden_score * (1 - t[:, 2])
+    root = first[:, 8:10].argmax(1)
+    np.testing.assert_allclose(combined(first[:, 20::2]), first[np.arange(len(first)), 6 + root],
+                               atol=1e-5)
+    np.testing.assert_allclose(combined(first[:, 21::2]), first[:, 12], atol=1e-5)
     own, _ = _probed(config, sequence, truth, False, frames)
     other, rows_wrong = _probed(config, sequence, wrong, False, frames)
     np.testing.assert_array_equal(own, other)
@@ -1093,9 +1107,12 @@ def test_probe_truth_writes_its_table_rows_and_picture(sequence, tmp_path, capsy
     assert {int(row[0]) for row in table[1:]} == set(range(1, 6))
     assert read_results(out).frames.tolist() == list(range(6))
     assert (out / "probe.png").stat().st_size > 0
-    printed = capsys.readouterr().out.splitlines()
-    assert printed[0].split()[0] == "joint" and {line.split()[0] for line in printed[1:]} == {
-        "r_wrist", "l_knee"}
+    printed = capsys.readouterr().out.split("\n\n")
+    assert len(printed) == 2                    # the table, then the match's terms
+    for block in printed:
+        lines = block.strip().splitlines()
+        head = next(i for i, line in enumerate(lines) if line.startswith("joint"))
+        assert {line.split()[0] for line in lines[head + 1:]} == {"r_wrist", "l_knee"}
 
 
 def _tiny_yaml(folder) -> str:

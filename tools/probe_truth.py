@@ -24,7 +24,16 @@ prints per joint, over the frames probed (a frame's first pass):
 * ``total >=`` / ``total gap``: over all frames, the same for the score with the priors, which
   ranks the candidates; ``motion``, ``length``, ``depth``, ``other``: what the motion prior,
   the prior on a bone's change of foreshortening, the depth continuity and the rest (joint
-  limits, torso stiffness, ...) cost the truth beyond the best, on average.
+  limits, torso stiffness, ...) cost the truth beyond the best, on average;
+
+and then ``parent off``, the share of the missed frames whose tracked parent lies 10 px or more
+from its own truth, and over the other missed frames which of the match's terms prefer the
+best: for each, the truth's minus the best's on average (``hist``: the colour histogram's Bhattacharyya
+coefficient; ``layout``: the share of pixels in the template's own colour bin; ``coverage``:
+the share not hidden by a nearer placed part nor outside the frame; ``foreground``: the
+background model's foreground probability; ``edge``: the share of outline pairs crossing the
+part's outline). The match is their weighted mean (``w_hist``, ``w_layout``, ``w_foreground``,
+``w_edge``) times ``0.4 + 0.6 coverage``, plus ``hidden_score`` times the share not seen.
 
 A joint's truth is offered from its tracked parent: where the parent is off, the segment to
 the true joint lies elsewhere and may match poorly (probe the parent too).
@@ -48,11 +57,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from torchtrack.errors import UserError  # noqa: E402
+from torchtrack.skeleton import PARENTS  # noqa: E402
 from torchtrack.tracker import PROBED_PRIORS as PRIORS  # noqa: E402
+from torchtrack.tracker import PROBED_TERMS  # noqa: E402
 
+TERMS = tuple(PROBED_TERMS)
 COLUMNS = (("frame", "joint", "parent_u", "parent_v", "u", "v", "match_near", "match_far",
             "total_near", "total_far", "best_u", "best_v", "best_match", "best_total")
-           + tuple(c for name in PRIORS for c in (name, f"best_{name}")))
+           + tuple(c for name in PRIORS + TERMS for c in (name, f"best_{name}")))
+_TERM0 = 14 + 2 * len(PRIORS)      # the first term's column
 LOST_PX = 10.0      # a pass whose best candidate lies this far from the truth missed it
 
 
@@ -71,7 +84,11 @@ def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
     ``total_ge`` and ``total_gap``, the same for the score with the priors, and what the
     priors cost the truth (its better-scoring root) beyond the best: ``motion``, ``length``
     (the foreshortening change), ``depth`` and ``other`` (the rest: joint limits, torso
-    stiffness, girdle, a bone too short for the candidate).
+    stiffness, girdle, a bone too short for the candidate). ``parent_off``: the share of the
+    missed frames whose tracked parent lies ``LOST_PX`` or more from its own truth;
+    ``terms``: over the other missed frames (the parent on its truth), each term of the match
+    (:data:`TERMS`) of the truth's better root minus the best's, on average (None without such
+    frames, or for a term not scored).
 
     ``rows``: ``(R, 14 + 2 * len(PRIORS))`` as :data:`COLUMNS`; ``truth`` / ``tracked``:
     ``(F, J, 2)`` by frame."""
@@ -96,6 +113,15 @@ def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
         for k, name in enumerate(PRIORS):
             out[j][name] = float((r[:, 14 + 2 * k] - r[:, 15 + 2 * k]).mean())
         out[j]["other"] = float(priors.mean()) - sum(out[j][name] for name in PRIORS)
+        # A wrong parent spoils its child's truth (the segment to it lies elsewhere): the
+        # terms are compared where the tracked parent is on its own truth.
+        parent_off = np.linalg.norm(r[:, 2:4] - truth[f, PARENTS[j]], axis=-1) >= LOST_PX
+        out[j]["parent_off"] = float(parent_off[missed].mean()) if missed.any() else None
+        fair = missed & ~parent_off
+        gaps = r[fair, _TERM0::2] - r[fair, _TERM0 + 1::2]
+        out[j]["terms"] = {name: (float(gaps[:, k].mean()) if fair.any()
+                                  and np.isfinite(gaps[:, k]).all() else None)
+                           for k, name in enumerate(TERMS)}
     return out
 
 
@@ -231,6 +257,12 @@ def main(argv=None) -> int:
               f"{r['missed']:>6.2f} {f(r['match_ge'], '.2f'):>8} {f(r['match_gap'], '+.3f'):>9} "
               f"{r['total_ge']:>8.2f} {r['total_gap']:>+9.3f}"
               + "".join(f" {r[name]:>+7.3f}" for name in PRIORS + ("other",)))
+    print("\nthe match's terms, the truth's minus the best's, over the missed frames whose "
+          "parent is on its truth")
+    print(f"{'joint':<11} {'parent off':>10}" + "".join(f" {name:>10}" for name in TERMS))
+    for name, r in table.items():
+        print(f"{name:<11} {f(r['parent_off'], '.2f'):>10}"
+              + "".join(f" {f(r['terms'][t], '+.3f'):>10}" for t in TERMS))
     return 0
 
 

@@ -855,6 +855,8 @@ class Tracker(nn.Module):
         tpl = model.templates[rect] if isinstance(rect, int) else rect
         sc = score_poses(maps, tpl, rotation, origin, model.focal_px, model.principal_px,
                          executor=self.executor if rotation.device.type == "cpu" else None)
+        if self.probe is not None:
+            self.probe.scores = sc
         wsum = cfg.w_hist + cfg.w_layout + cfg.w_foreground
         app = (cfg.w_hist * sc.bhattacharyya + cfg.w_layout * sc.agreement
                + cfg.w_foreground * sc.foreground)
@@ -1533,6 +1535,9 @@ def _square_offsets(radius: int, device: torch.device, dtype: torch.dtype) -> to
 
 
 PROBED_PRIORS = ("motion", "length", "depth")    # the priors whose costs TruthProbe records
+# The match's terms TruthProbe records, and the Scores fields they are.
+PROBED_TERMS = {"hist": "bhattacharyya", "layout": "agreement", "coverage": "coverage",
+                "foreground": "foreground", "edge": "edge"}
 
 
 @dataclass
@@ -1553,17 +1558,22 @@ class TruthProbe:
             offered u, offered v, match nearer root, match farther root, total nearer, total
             farther, best u, best v, best match, best total, then for the motion,
             foreshortening and depth priors (:data:`PROBED_PRIORS`) each its cost to the offer
-            at its better-scoring root and to the best)``: the offered candidate's about
+            at its better-scoring root and to the best, then the same two for each term of
+            the match (:data:`PROBED_TERMS`: histogram, layout, coverage, foreground, edge;
+            NaN where not scored))``: the offered candidate's about
             the best parent hypothesis (the truth, or where the bone cannot reach it from that
             parent the nearest point it can), the best over all candidates but the offered
             ones (the pass's best, before the fine pass refines it); a frame's later passes (a
             pair placed again, a restart) add rows after its first. Where a pair is placed
             together and only one of it is probed, the other is drawn as ever.
+        scores: the last :class:`~torchtrack.cardboard.Scores` the tracker computed (it sets
+            them), whose terms :meth:`record` reads.
     """
     truth: np.ndarray
     joints: frozenset
     take: bool = True
     rows: list = field(default_factory=list)
+    scores: object = None
 
     def offer(self, frame: int, joints: tuple[int, ...], parent_uv: torch.Tensor,
               max_px: torch.Tensor, theta: torch.Tensor, ratio: torch.Tensor) -> int | None:
@@ -1590,6 +1600,10 @@ class TruthProbe:
         rows = self._probed(joints)
         others = total.clone()
         others[rows, ..., 1] = -math.inf
+        g_all, b, _, n = total.shape
+        terms = {name: getattr(self.scores, field_) for name, field_ in PROBED_TERMS.items()}
+        terms = {name: (torch.full_like(match, math.nan) if t is None else t.view(g_all, b, 2, n))
+                 for name, t in terms.items()}
         for g in rows:
             best = int(torch.argmax(others[g]))
             best_uv = cand_uv[g].unsqueeze(1).expand(-1, 2, -1, -1).reshape(-1, 2)[best]
@@ -1600,7 +1614,9 @@ class TruthProbe:
                               float(match[g].reshape(-1)[best]),
                               float(others[g].reshape(-1)[best]),
                               *(float(x) for name in PROBED_PRIORS for x in (
-                                  priors[name][g, 0, root, 1], priors[name][g].reshape(-1)[best]))))
+                                  priors[name][g, 0, root, 1], priors[name][g].reshape(-1)[best])),
+                              *(float(x) for t in terms.values() for x in (
+                                  t[g, 0, root, 1], t[g].reshape(-1)[best]))))
         return total if self.take else others
 
     def _probed(self, joints: tuple[int, ...]) -> list[int]:
