@@ -357,4 +357,10 @@ def test_probe_truth_bad_input_exits_2(tmp_path, capsys):
     assert "not a sequence folder" in capsys.readouterr().err
     assert probe_truth.main([str(tmp_path), str(tmp_path / "out"), "--joints", "wrist"]) == 2
     assert "--joints takes names of" in capsys.readouterr().err
+    assert probe_truth.main([str(tmp_path), str(tmp_path / "out"), "--joints", "pelvis"]) == 2
+    assert "cannot be probed" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:         # argparse: one mode or the other
+        probe_truth.main([str(tmp_path), str(tmp_path / "out"), "--joints", "r_wrist",
+                          "--score-only", "--force"])
+    assert stop.value.code == 2 and "not allowed with" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()

@@ -1001,13 +1001,15 @@ def test_facing_prior_turns_a_walker_the_way_they_walk(shared, tmp_path_factory)
     assert error["facing"] < error["mirror"] - 1.0, error
 
 
-def _probed(config: TrackerConfig, seq: dict, truth: np.ndarray, take: bool, frames: int):
-    """Track ``frames`` frames with a :class:`TruthProbe` on the right wrist offering ``truth``;
+def _probed(config: TrackerConfig, seq: dict, truth: np.ndarray, take: bool, frames: int,
+            force: bool = False, joints: tuple[str, ...] = ("r_wrist",)):
+    """Track ``frames`` frames with a :class:`TruthProbe` on ``joints`` offering ``truth``;
     returns ``(joints2d (F, J, 2), probe rows)``."""
     from torchtrack.tracker import TruthProbe
 
     tracker = build_tracker(config)
-    tracker.probe = TruthProbe(truth, frozenset({JOINTS.index("r_wrist")}), take)
+    tracker.probe = TruthProbe(truth, frozenset(JOINTS.index(n) for n in joints), take,
+                               force=force)
     focal, _ = focal_from_annotation(seq["ann"], seq["size"], config)
     model, state = tracker.initialise(seq["frames"][0], seq["ann"], focal)
     rows = [tracker.outputs(model, state)[0]]
@@ -1062,6 +1064,26 @@ def test_truth_probe_offers_the_truth_and_takes_it_only_when_told(sequence):
 
 
 
+def test_truth_probe_forced_places_the_joints_on_their_truth(sequence):
+    """``force``: the probed joints are placed on a truth shifted 6 px from the real one
+    (where the tracked parent lets the bone reach it), where the truth only offered leaves
+    them nearer the real joints."""
+    frames = 8
+    names = ("r_elbow", "l_knee")
+    idx = [JOINTS.index(n) for n in names]
+    real = sequence["gt"].joints2d[:frames]
+    shifted = real.copy()
+    shifted[:, idx] += (6.0, 0.0)
+    config = TINY.replace(candidates=64)
+    forced, _ = _probed(config, sequence, shifted, True, frames, force=True, joints=names)
+    offered, _ = _probed(config, sequence, shifted, True, frames, joints=names)
+    def off(rows, truth):                       # mean px of the probed joints, frames 1-7
+        return np.linalg.norm(rows[1:, idx] - truth[1:frames, idx], axis=-1).mean()
+    assert off(forced, shifted) < 2.0 < 4.0 < off(forced, real), (off(forced, shifted),
+                                                                  off(forced, real))
+    assert off(offered, real) < off(offered, shifted)
+
+
 def test_truth_probe_offers_only_the_joints_probed():
     """Of a pair placed together, only the probed joint's draw 1 becomes the truth (closed
     form: its direction from each parent hypothesis, its distance over the bone's reach, at
@@ -1108,11 +1130,13 @@ def test_probe_truth_writes_its_table_rows_and_picture(sequence, tmp_path, capsy
     assert read_results(out).frames.tolist() == list(range(6))
     assert (out / "probe.png").stat().st_size > 0
     printed = capsys.readouterr().out.split("\n\n")
-    assert len(printed) == 2                    # the table, then the match's terms
-    for block in printed:
+    assert len(printed) == 3          # the table, the match's terms, every joint's error
+    for block in printed[:2]:
         lines = block.strip().splitlines()
         head = next(i for i, line in enumerate(lines) if line.startswith("joint"))
         assert {line.split()[0] for line in lines[head + 1:]} == {"r_wrist", "l_knee"}
+    errors = printed[2].split()
+    assert {name for name in errors if name in JOINTS} == set(JOINTS)
 
 
 def _tiny_yaml(folder) -> str:

@@ -2,7 +2,7 @@
 """Is a joint lost to the search or to the model? Track a sequence with its true joints offered.
 
     python tools/probe_truth.py SEQ OUTDIR --joints r_wrist,l_wrist [--config F] [--seed 0]
-        [--end 200] [--score-only]
+        [--end 200] [--score-only | --force]
 
 Tracks ``SEQ/video.mp4`` from ``SEQ/INIT.json`` with one tracker (whatever ``ensemble`` the
 config says) and, in each coarse pass of the joints named, offers their true position from
@@ -38,8 +38,15 @@ part's outline). The match is their weighted mean (``w_hist``, ``w_layout``, ``w
 A joint's truth is offered from its tracked parent: where the parent is off, the segment to
 the true joint lies elsewhere and may match poorly (probe the parent too).
 
+Last, the run's mean 2D error of every joint (the frames after the annotated one, raw rows).
+
 With ``--score-only`` the truth is scored but never chosen, so the track is the tracker's own
-(but for the one random draw the offer replaces). A truth that matches better but is not
+(but for the one random draw the offer replaces). With ``--force`` the joints named are placed
+on their truth instead (its better depth root, wherever the tracked parent lets the bone reach
+it): how well the rest of the body is tracked once they are right, e.g. the limbs under a true
+torso. The pelvis is found by its own search (translation and scale), not from candidates about
+a parent, and cannot be forced: where it goes astray, forced joints lie only as near their truth
+as their bones reach from it. A truth that matches better but is not
 chosen without the offer is lost to the search (more or wider candidates would find it) or to
 the priors (``total gap``); a truth that matches worse than what is chosen is lost to the model
 (no search helps).
@@ -161,9 +168,10 @@ def plot(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray, path: Path) -
 
 
 def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed: int,
-          end: int | None, take: bool) -> dict:
-    """Track ``seq`` with the truth of ``joints`` offered; writes ``out`` and returns
-    :func:`summarise`'s table keyed by joint name."""
+          end: int | None, take: bool, force: bool = False) -> tuple[dict, np.ndarray]:
+    """Track ``seq`` with the truth of ``joints`` offered (``force``: placed there); writes
+    ``out`` and returns :func:`summarise`'s table keyed by joint name and the run's mean 2D
+    error per joint ``(J,)`` over the frames tracked after the annotated one."""
     import torch
 
     from torchtrack.annotation import load_init
@@ -178,6 +186,9 @@ def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed
     unknown = [name for name in joints if name not in JOINTS]
     if unknown or not joints:
         raise UserError(f"--joints takes names of {', '.join(JOINTS)}; got {','.join(joints)}")
+    if JOINTS[0] in joints:
+        raise UserError(f"--joints: the {JOINTS[0]} is found by its own search, not from "
+                        "candidates about a parent, and cannot be probed; name other joints")
     if not (seq / "video.mp4").exists() or not (seq / "INIT.json").exists():
         raise UserError(f"{seq} is not a sequence folder (video.mp4, INIT.json, gt/)")
     gt, _ = read_ground_truth(seq)
@@ -195,7 +206,8 @@ def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed
                         f"frame is {ann.frame}, the truth has {last} frames)")
     truth_work = work.to_work(truth)
     tracker = build_tracker(config)
-    tracker.probe = TruthProbe(truth_work, frozenset(JOINTS.index(n) for n in joints), take)
+    tracker.probe = TruthProbe(truth_work, frozenset(JOINTS.index(n) for n in joints), take,
+                               force=force)
     focal, _ = focal_from_annotation(work.annotation(ann), work.size, config)
     tracked = np.full_like(truth, np.nan)
     out.mkdir(parents=True, exist_ok=True)
@@ -226,7 +238,9 @@ def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed
     table = summarise(rows, truth, tracked)
     if len(rows):
         plot(rows, truth, tracked, out / "probe.png")
-    return {JOINTS[j]: v for j, v in table.items()}
+    after = slice(ann.frame + 1, stop)
+    error = np.nanmean(np.linalg.norm(tracked[after] - truth[after], axis=-1), axis=0)
+    return {JOINTS[j]: v for j, v in table.items()}, error
 
 
 def main(argv=None) -> int:
@@ -237,15 +251,20 @@ def main(argv=None) -> int:
     p.add_argument("--config", help="YAML settings (default: the defaults; one tracker)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--end", type=int, help="frame after the last one tracked")
-    p.add_argument("--score-only", action="store_true",
-                   help="score the truth but never choose it (the tracker's own track)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--score-only", action="store_true",
+                      help="score the truth but never choose it (the tracker's own track)")
+    mode.add_argument("--force", action="store_true",
+                      help="place the joints named on their truth (how the rest does then)")
     args = p.parse_args(argv)
     try:
-        table = probe(Path(args.seq), Path(args.out), [n for n in args.joints.split(",") if n],
-                      args.config, args.seed, args.end, take=not args.score_only)
+        table, error = probe(Path(args.seq), Path(args.out),
+                             [n for n in args.joints.split(",") if n], args.config, args.seed,
+                             args.end, take=not args.score_only, force=args.force)
     except UserError as e:
         print(f"probe_truth.py: error: {e}", file=sys.stderr)
         return 2
+    from torchtrack.skeleton import JOINTS
 
     def f(x, fmt):
         return "-" if x is None else format(x, fmt)
@@ -263,6 +282,9 @@ def main(argv=None) -> int:
     for name, r in table.items():
         print(f"{name:<11} {f(r['parent_off'], '.2f'):>10}"
               + "".join(f" {f(r['terms'][t], '+.3f'):>10}" for t in TERMS))
+    print(f"\nthe run's mean 2D error per joint (px), {float(np.mean(error)):.2f} over all")
+    for half in (JOINTS[:8], JOINTS[8:]):
+        print("  ".join(f"{name} {error[JOINTS.index(name)]:.1f}" for name in half))
     return 0
 
 

@@ -958,7 +958,7 @@ class Tracker(nn.Module):
             ratio = _clamp_ratio(torch.where(is_wide, wide_r, ratio))
             theta[..., 0], ratio[..., 0] = theta0[:, None], r_pred[:, None]  # the prediction
         probed = None
-        if self.probe is not None and around is None and n > 1:
+        if self.probe is not None and (around is None or self.probe.force) and n > 1:
             probed = self.probe.offer(state.frame + 1, joints, parent_uv, max_px, theta, ratio)
         cand_uv = _polar(parent_uv[:, :, None, :], theta, ratio * max_px[..., None])  # (G,B,n,2)
 
@@ -1535,6 +1535,7 @@ def _square_offsets(radius: int, device: torch.device, dtype: torch.dtype) -> to
 
 
 PROBED_PRIORS = ("motion", "length", "depth")    # the priors whose costs TruthProbe records
+_FORCE_BONUS = 10.0     # TruthProbe.force: far above any match (at most 1) less the priors
 # The match's terms TruthProbe records, and the Scores fields they are.
 PROBED_TERMS = {"hist": "bhattacharyya", "layout": "agreement", "coverage": "coverage",
                 "foreground": "foreground", "edge": "edge"}
@@ -1554,6 +1555,10 @@ class TruthProbe:
         joints: the joint indices offered.
         take: False to score the offered candidate but never choose it (the track then runs
             as it would without the truth, but for the one draw it replaces).
+        force: True to place the joints on their truth instead (the offer's better root,
+            :data:`_FORCE_BONUS` above every other draw, offered in the fine passes too, whose
+            rows follow the coarse pass's): how well the rest of the body is tracked once
+            these joints are right.
         rows: one per probed joint and coarse pass: ``(frame, joint, parent u, parent v,
             offered u, offered v, match nearer root, match farther root, total nearer, total
             farther, best u, best v, best match, best total, then for the motion,
@@ -1574,6 +1579,7 @@ class TruthProbe:
     take: bool = True
     rows: list = field(default_factory=list)
     scores: object = None
+    force: bool = False
 
     def offer(self, frame: int, joints: tuple[int, ...], parent_uv: torch.Tensor,
               max_px: torch.Tensor, theta: torch.Tensor, ratio: torch.Tensor) -> int | None:
@@ -1596,7 +1602,7 @@ class TruthProbe:
         """Record draw 1's scores (``match``, ``total`` and the costs ``priors[name]`` of
         :data:`PROBED_PRIORS`, each ``(G, B, 2, n)``; ``parent_uv`` ``(G, B, 2)``, ``cand_uv``
         ``(G, B, n, 2)``); returns ``total``, the offered draws put out of reach unless
-        ``take``."""
+        ``take``, or with ``force`` each one's better root raised above every other draw."""
         rows = self._probed(joints)
         others = total.clone()
         others[rows, ..., 1] = -math.inf
@@ -1617,6 +1623,14 @@ class TruthProbe:
                                   priors[name][g, 0, root, 1], priors[name][g].reshape(-1)[best])),
                               *(float(x) for t in terms.values() for x in (
                                   t[g, 0, root, 1], t[g].reshape(-1)[best]))))
+        if self.force:
+            # Each parent hypothesis's offer at its better root outscores every other draw.
+            total = total.clone()
+            near = total[rows, :, :, 1]                                        # (G', B, 2)
+            far = (near[..., 1] > near[..., 0]).long()
+            bonus = torch.zeros_like(near).scatter_(-1, far[..., None], _FORCE_BONUS)
+            total[rows, :, :, 1] = near + bonus
+            return total
         return total if self.take else others
 
     def _probed(self, joints: tuple[int, ...]) -> list[int]:
