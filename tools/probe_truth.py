@@ -64,7 +64,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from torchtrack.errors import UserError  # noqa: E402
-from torchtrack.skeleton import PARENTS  # noqa: E402
+from torchtrack.skeleton import JOINTS, PARENTS  # noqa: E402
 from torchtrack.tracker import PROBED_PRIORS as PRIORS  # noqa: E402
 from torchtrack.tracker import PROBED_TERMS  # noqa: E402
 
@@ -137,8 +137,6 @@ def plot(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray, path: Path) -
     best other candidate's, and the joint's 2D error."""
     from matplotlib.figure import Figure
 
-    from torchtrack.skeleton import JOINTS
-
     joints = sorted({int(x) for x in rows[:, 1]})
     fig = Figure(figsize=(12, 1.7 * len(joints) + 0.8), layout="constrained")
     axes = np.atleast_1d(fig.subplots(len(joints), 1, sharex=True))
@@ -179,7 +177,6 @@ def probe(seq: Path, out: Path, joints: list[str], config_path: str | None, seed
     from torchtrack.metrics import read_ground_truth
     from torchtrack.results import ResultsWriter
     from torchtrack.run import WorkScale
-    from torchtrack.skeleton import JOINTS
     from torchtrack.tracker import TruthProbe, build_tracker, focal_from_annotation
     from torchtrack.video import VideoReader
 
@@ -264,7 +261,6 @@ def main(argv=None) -> int:
     except UserError as e:
         print(f"probe_truth.py: error: {e}", file=sys.stderr)
         return 2
-    from torchtrack.skeleton import JOINTS
 
     def f(x, fmt):
         return "-" if x is None else format(x, fmt)
