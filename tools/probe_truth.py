@@ -28,28 +28,29 @@ prints per joint, over the frames probed (a frame's first pass):
 
 and then ``parent off``, the share of the missed frames whose tracked parent lies 10 px or more
 from its own truth, and over the other missed frames which of the match's terms prefer the
-best: for each, the truth's minus the best's on average (``hist``: the colour histogram's Bhattacharyya
-coefficient; ``layout``: the share of pixels in the template's own colour bin; ``coverage``:
-the share not hidden by a nearer placed part nor outside the frame; ``foreground``: the
-background model's foreground probability; ``edge``: the share of outline pairs crossing the
-part's outline). The match is their weighted mean (``w_hist``, ``w_layout``, ``w_foreground``,
-``w_edge``) times ``0.4 + 0.6 coverage``, plus ``hidden_score`` times the share not seen.
+best: for each, the truth's minus the best's on average (``hist``: the colour histogram's
+Bhattacharyya coefficient; ``layout``: the share of pixels in the template's own colour bin;
+``coverage``: the share not hidden by a nearer placed part nor outside the frame;
+``foreground``: the background model's foreground probability; ``edge``: the share of outline
+pairs crossing the part's outline). The match is the weighted mean of all but the coverage
+(``w_hist``, ``w_layout``, ``w_foreground``, ``w_edge``) times ``0.4 + 0.6 coverage``, plus
+``hidden_score`` times the share not seen. Last, the run's mean 2D error of every joint (the
+frames after the annotated one, raw rows).
 
 A joint's truth is offered from its tracked parent: where the parent is off, the segment to
 the true joint lies elsewhere and may match poorly (probe the parent too).
 
-Last, the run's mean 2D error of every joint (the frames after the annotated one, raw rows).
-
 With ``--score-only`` the truth is scored but never chosen, so the track is the tracker's own
-(but for the one random draw the offer replaces). With ``--force`` the joints named are placed
-on their truth instead (its better depth root, wherever the tracked parent lets the bone reach
-it): how well the rest of the body is tracked once they are right, e.g. the limbs under a true
-torso. The pelvis is found by its own search (translation and scale), not from candidates about
-a parent, and cannot be forced: where it goes astray, forced joints lie only as near their truth
-as their bones reach from it. A truth that matches better but is not
+(but for the one random draw the offer replaces). A truth that matches better but is not
 chosen without the offer is lost to the search (more or wider candidates would find it) or to
 the priors (``total gap``); a truth that matches worse than what is chosen is lost to the model
 (no search helps).
+
+With ``--force`` the joints named are placed on their truth instead (its better depth root,
+wherever the tracked parent lets the bone reach it): how well the rest of the body is tracked
+once they are right, e.g. the limbs under a true torso. The pelvis is found by its own search
+(translation and scale), not from candidates about a parent, and cannot be probed: where it
+goes astray, forced joints lie only as near their truth as their bones reach from it.
 """
 from __future__ import annotations
 
