@@ -98,8 +98,8 @@ def summarise(rows: np.ndarray, truth: np.ndarray, tracked: np.ndarray) -> dict:
     (:data:`TERMS`) of the truth's better root minus the best's, on average (None without such
     frames, or for a term not scored).
 
-    ``rows``: ``(R, 14 + 2 * (len(PRIORS) + len(TERMS)))`` as :data:`COLUMNS`; ``truth`` / ``tracked``:
-    ``(F, J, 2)`` by frame."""
+    ``rows``: ``(R, 14 + 2 * (len(PRIORS) + len(TERMS)))`` as :data:`COLUMNS`; ``truth`` /
+    ``tracked``: ``(F, J, 2)`` by frame."""
     out = {}
     for j in sorted({int(x) for x in rows[:, 1]}):
         r = _first_rows(rows, j)
