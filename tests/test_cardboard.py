@@ -148,7 +148,7 @@ def test_fused_equals_deform_then_score(generator, dtype):
     b = score_poses(maps, tpl, rot, origin, F_PX, C_PX)
     renderer = CardboardRenderer(card, F_PX, C_PX)
     c = renderer(maps, r, rot, origin)
-    for f in ("bhattacharyya", "agreement", "coverage", "foreground"):
+    for f in ("bhattacharyya", "agreement", "coverage", "foreground", "explains"):
         torch.testing.assert_close(getattr(a, f), getattr(b, f))
         torch.testing.assert_close(getattr(b, f), getattr(c, f))
 
@@ -178,6 +178,14 @@ def test_fast_and_kornia_paths_agree_at_integer_shifts(generator):
     for f in ("bhattacharyya", "agreement", "coverage"):
         torch.testing.assert_close(getattr(fast, f), getattr(ref, f), atol=1e-6, rtol=0)
     torch.testing.assert_close(fast.foreground, ref.foreground, atol=3e-3, rtol=0)  # uint8 fg
+    torch.testing.assert_close(fast.explains, ref.explains, atol=3e-3, rtol=0)
+    # Nothing placed: a pose explains its visible share, weighted by the foreground's
+    # probability (1/2 where the background was never seen).
+    for p, want in ((0.5, 128 / 255), (1.0, 1.0)):
+        even = prepare_frame(quantize_colors(frame), claimed=claimed,
+                             fg=torch.full((H, W), p, dtype=torch.float64))
+        sc = score_candidates(even, uv, tpl, depth)
+        torch.testing.assert_close(sc.explains, want * sc.coverage)
     assert fast.coverage[3] < 1 and fast.coverage[4] < 1   # partly outside / claimed
 
 
@@ -213,8 +221,14 @@ def test_occlusion_by_nearer_segment(generator):
     share = (tpl.weight * ~left).sum() / tpl.weight.sum()
     assert occluded.coverage.item() == pytest.approx(share.item(), abs=1e-6)
     assert visible.coverage.item() == pytest.approx(1.0, abs=1e-6)
-    ref = score_candidates_reference(frame, uv, tpl, depth=depth, depth_buffer=buf)
-    torch.testing.assert_close(occluded.bhattacharyya, ref.bhattacharyya, atol=1e-6, rtol=0)
+    # A placed segment explains its pixels whether it lies in front or behind: only the right
+    # half is left to explain either way (no foreground map: every pixel counts fully).
+    assert occluded.explains.item() == pytest.approx(share.item(), abs=1e-6)
+    assert visible.explains.item() == pytest.approx(share.item(), abs=1e-6)
+    for buffer, fast in ((buf, occluded), (behind, visible)):
+        ref = score_candidates_reference(frame, uv, tpl, depth=depth, depth_buffer=buffer)
+        for f in ("bhattacharyya", "coverage", "explains"):
+            torch.testing.assert_close(getattr(fast, f), getattr(ref, f), atol=1e-6, rtol=0)
 
 
 def test_splat_matches_loop(generator):

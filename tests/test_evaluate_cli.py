@@ -311,23 +311,23 @@ def test_probe_truth_summary_closed_form():
     tracked[2, 6] = (6.0, 8.0)                                  # on the truth at frame 2
     rows = np.array([
         # frame joint parent  u  v  m_near m_far t_near t_far best u v best_m best_t, then
-        # motion, length, depth, then hist, layout, coverage, foreground, edge: the truth's,
-        # the best's
+        # motion, length, depth, then hist, layout, coverage, foreground, edge, explains: the
+        # truth's, the best's
         [1, 6, 1, 1, 0.0, 0.0, 0.5, 0.7, 0.1, 0.3, 30, 40, 0.6, 0.4,
          0.3, 0.1, 0.0, 0.0, 0.1, 0.0,
-         0.5, 0.9, 0.2, 0.4, 1.0, 1.0, 0.9, 0.5, 0.1, 0.1],     # missed (50 px)
+         0.5, 0.9, 0.2, 0.4, 1.0, 1.0, 0.9, 0.5, 0.1, 0.1, 0.3, 0.1],  # missed (50 px)
         [1, 6, 1, 1, 9.0, 9.0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0.9, 0.9,
          0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-         9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0],     # a later pass: ignored
+         9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0],  # a later pass: ignored
         [2, 6, 1, 1, 6.0, 8.0, 0.2, 0.1, 0.5, 0.2, 6, 8, 0.4, 0.2,
          0.0, 0.1, 0.0, 0.3, 0.0, 0.0,
-         9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0],     # found (0 px): not a term's
+         9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0, 9.0, 0.0],  # found (0 px): not a term's
         [3, 6, 1, 1, 0.0, 10., 0.2, 0.3, 0.1, 0.0, 0, 12, 0.5, 0.3,
          0.2, 0.2, 0.1, 0.0, 0.0, 0.0,
-         0.7, 0.7, 0.6, 0.2, 0.8, 1.0, 0.5, 0.7, 0.3, 0.1],     # missed (12 px)
+         0.7, 0.7, 0.6, 0.2, 0.8, 1.0, 0.5, 0.7, 0.3, 0.1, 0.2, 0.6],  # missed (12 px)
         [4, 6, 30, 1, 0.0, 10., 0.2, 0.3, 0.1, 0.0, 0, 12, 0.5, 0.3,
          0.2, 0.2, 0.1, 0.0, 0.0, 0.0,
-         0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]])    # missed, its parent 30 px off
+         0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]])  # missed, parent 30 px off
     r = probe_truth.summarise(rows[:4], truth[:4], tracked[:4])[6]
     assert r["frames"] == 3 and r["missed"] == pytest.approx(2 / 3)
     assert r["err"] == pytest.approx(5 / 3) and r["err_truth"] == pytest.approx(10 / 3)
@@ -348,7 +348,7 @@ def test_probe_truth_summary_closed_form():
     assert full["parent_off"] == pytest.approx(1 / 3)
     for terms in (r["terms"], full["terms"]):
         assert terms == pytest.approx({"hist": -0.2, "layout": 0.1, "coverage": -0.1,
-                                       "foreground": 0.1, "edge": 0.1})
+                                       "foreground": 0.1, "edge": 0.1, "explains": -0.1})
 
 
 def test_probe_truth_bad_input_exits_2(tmp_path, capsys):

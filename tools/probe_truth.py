@@ -24,7 +24,8 @@ prints per joint, over the frames probed (a frame's first pass):
 * ``total >=`` / ``total gap``: over all frames, the same for the score with the priors, which
   ranks the candidates; ``motion``, ``length``, ``depth``, ``other``: what the motion prior,
   the prior on a bone's change of foreshortening, the depth continuity and the rest (joint
-  limits, torso stiffness, ...) cost the truth beyond the best, on average;
+  limits, torso stiffness, the foreground explained, ...) cost the truth beyond the best, on
+  average;
 
 and then ``parent off``, the share of the missed frames whose tracked parent lies 10 px or more
 from its own truth, and over the other missed frames which of the match's terms prefer the
@@ -32,9 +33,11 @@ best: for each, the truth's minus the best's on average (``hist``: the colour hi
 Bhattacharyya coefficient; ``layout``: the share of pixels in the template's own colour bin;
 ``coverage``: the share not hidden by a nearer placed part nor outside the frame;
 ``foreground``: the background model's foreground probability; ``edge``: the share of outline
-pairs crossing the part's outline). The match is the weighted mean of all but the coverage
-(``w_hist``, ``w_layout``, ``w_foreground``, ``w_edge``) times ``0.4 + 0.6 coverage``, plus
-``hidden_score`` times the share not seen. Last, the run's mean 2D error of every joint (the
+pairs crossing the part's outline; ``explains``: the share on foreground no placed part
+covers). The match is the weighted mean of hist, layout, foreground and edge (``w_hist``,
+``w_layout``, ``w_foreground``, ``w_edge``) times ``0.4 + 0.6 coverage``, plus ``hidden_score``
+times the share not seen; a limb's total adds ``w_explain`` times explains times its 2D length
+over the bone's. Last, the run's mean 2D error of every joint (the
 frames after the annotated one, raw rows).
 
 A joint's truth is offered from its tracked parent: where the parent is off, the segment to

@@ -621,6 +621,11 @@ class Scores:
         coverage: weighted share of template pixels that are valid (inside the frame, not
             claimed, not hidden by a nearer placed segment).
         foreground: weighted mean foreground probability over valid pixels (1 without a map).
+        explains: weighted share of all template pixels that are valid, foreground (weighted
+            by its probability; 1 without a map) and covered by no placed segment at all, in
+            front or behind (``inf`` in the depth buffer): what the pose explains that nothing
+            placed explains yet. A limb folded onto its own parent, or onto the torso, explains
+            little; the same limb off the body on the background nothing either.
         edge: share of the template's edge pairs (:func:`edge_points`) that cross the part's
             outline: the inner point in one of its colours (:attr:`Template.part_bins`), the
             outer one inside the frame and not; None for templates without edge pairs.
@@ -629,12 +634,13 @@ class Scores:
     agreement: torch.Tensor
     coverage: torch.Tensor
     foreground: torch.Tensor
+    explains: torch.Tensor
     edge: torch.Tensor | None = None
 
     def terms(self) -> tuple[torch.Tensor, ...]:
         """The fields that are set, in order."""
         return tuple(t for t in (self.bhattacharyya, self.agreement, self.coverage,
-                                 self.foreground, self.edge) if t is not None)
+                                 self.foreground, self.explains, self.edge) if t is not None)
 
 
 def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None,
@@ -644,8 +650,11 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
     k = maps.num_bins
     weight = template.weight
     shown = None                                   # (N, P) uint8: 1 where not hidden
+    free = None                                    # (N, P) uint8: 1 where nothing is placed
     if maps.depth is not None and depth is not None:
-        hidden = maps.depth.index_select(0, flat.reshape(-1)).view(n, p) < depth
+        placed = maps.depth.index_select(0, flat.reshape(-1)).view(n, p)
+        hidden = placed < depth
+        free = placed.isinf().view(torch.uint8)
         if maps.bins.dtype == torch.uint8:
             shown = (~hidden).view(torch.uint8)
         else:
@@ -678,9 +687,16 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
         foreground = fg.to(weight.dtype) @ weight / (255 * denom)
     else:
         foreground = torch.ones_like(valid_w)
-    coverage = valid_w / template.weight_total.clamp_min(torch.finfo(weight.dtype).tiny)
+    total = template.weight_total.clamp_min(torch.finfo(weight.dtype).tiny)
+    coverage = valid_w / total
+    if free is None:                               # nothing placed: every valid pixel is free
+        explains = foreground * coverage
+    elif maps.fg is not None:                      # fg is 0 on the border and claimed pixels
+        explains = (fg * free).to(weight.dtype) @ weight / (255 * total)
+    else:
+        explains = ((got != k).view(torch.uint8) * free).to(weight.dtype) @ weight / total
     return Scores(bc.clamp(0, 1), agreement.clamp(0, 1), coverage.clamp(0, 1),
-                  foreground.clamp(0, 1))
+                  foreground.clamp(0, 1), explains.clamp(0, 1))
 
 
 def _padded_index(uv_shifted: torch.Tensor, width: int, height: int) -> torch.Tensor:
@@ -889,9 +905,12 @@ def score_candidates_reference(image: torch.Tensor, uv_px: torch.Tensor, templat
     same = color_bins(colors.detach(), order) == template.bins
     agreement = (w * same).sum(-1) / denom
     coverage = wsum / template.weight.sum()
-    foreground = ((fg.reshape(-1)[flat] * w).sum(-1) / denom if fg is not None
-                  else torch.ones_like(wsum))
-    return Scores(bc, agreement, coverage, foreground)
+    fg_px = fg.reshape(-1)[flat] if fg is not None else torch.ones_like(w)
+    foreground = (fg_px * w).sum(-1) / denom if fg is not None else torch.ones_like(wsum)
+    free = (~torch.isfinite(depth_buffer.reshape(-1)[flat]) if depth_buffer is not None
+            else torch.ones_like(valid))
+    explains = (fg_px * w * free).sum(-1) / template.weight.sum()
+    return Scores(bc, agreement, coverage, foreground, explains)
 
 
 # --------------------------------------------------------------------------------------------

@@ -41,6 +41,7 @@ class TrackerConfig:
     w_hist: float = 1.0             # weight of the colour-histogram Bhattacharyya coefficient
     w_layout: float = 1.0           # weight of the per-pixel colour agreement with the deformed template
     w_foreground: float = 0.5       # weight of the share of foreground pixels under the template
+    w_explain: float = 0.3          # weight of the foreground a limb's candidate covers where no placed segment lies, times its 2D length over the bone's: a limb folded onto its parent or lying on the torso explains little (0: off)
     w_edge: float = 0.2             # weight of the share of edge pairs along the template's long sides that cross its outline: inner point of the part's colours, outer not (0: off)
     hidden_score: float = 0.15      # match credited for a template's share that cannot be seen (hidden by a nearer part, claimed, outside the frame)
     w_motion: float = 0.3           # motion prior: distance from the prediction, in search radii
@@ -122,9 +123,9 @@ def _check(cfg: TrackerConfig, source: str) -> None:
             raise UserError(f"{source}: {name} must be between 0 (never) and 1")
     if not 0.0 < cfg.torso_share <= 1.0:
         raise UserError(f"{source}: torso_share must be above 0 and at most 1")
-    for name in ("w_hist", "w_layout", "w_foreground", "w_edge", "w_motion", "w_length",
-                 "w_length_torso", "w_depth", "w_limits", "w_facing", "w_gait", "w_girdle",
-                 "torso_stiffness"):
+    for name in ("w_hist", "w_layout", "w_foreground", "w_explain", "w_edge", "w_motion",
+                 "w_length", "w_length_torso", "w_depth", "w_limits", "w_facing", "w_gait",
+                 "w_girdle", "torso_stiffness"):
         if getattr(cfg, name) < 0:
             raise UserError(f"{source}: {name} must be 0 (off) or more")
     if not 0.0 <= cfg.foreshortening_bias < 1.0:

@@ -32,8 +32,10 @@ depth-velocity / torso-stiffness priors, the legs' joint
 limits (``w_limits``: of a knee's or an ankle's two depth roots, the one a body can take),
 beam search over limb chains, the root's scale searched per frame and its search widened
 while it matches poorly, both depth roots kept, a fixed low score for the share of a template
-that cannot be seen (``hidden_score``: a limb behind the body is not forced out), and
-self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair leaves the
+that cannot be seen (``hidden_score``: a limb behind the body is not forced out), a reward
+for the foreground a limb covers where no placed segment lies (``w_explain``: a forearm folded
+onto its upper arm or lying on the chest matches its colours as well as the true one, but
+explains less of the body), and self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair leaves the
 foreground it can reach unexplained, it is placed again from the annotated pose, see
 ``Tracker._restart``), and the body's turn about its vertical axis (``turn_candidates``:
 shoulders and hips turned together before the limbs are searched, see ``Tracker._turn``), a
@@ -848,9 +850,12 @@ class Tracker(nn.Module):
         return cam[p] + bone @ rot[p].T, rot[p] @ r_local, ang
 
     def _score(self, model: TrackModel, maps: FrameMaps, rect: int | TemplateGroup,
-               rotation: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
+               rotation: torch.Tensor, origin: torch.Tensor, explains: bool = False
+               ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """The appearance match in ``[0, 1]`` of ``M`` poses of one rectangle (or of a
-        :class:`TemplateGroup`, ``M`` in equal blocks): ``(M,)``."""
+        :class:`TemplateGroup`, ``M`` in equal blocks): ``(M,)``; with ``explains``, also the
+        share of each pose's template on foreground no placed segment covers
+        (:attr:`Scores.explains`), ``((M,), (M,))``."""
         cfg = self.config
         tpl = model.templates[rect] if isinstance(rect, int) else rect
         sc = score_poses(maps, tpl, rotation, origin, model.focal_px, model.principal_px,
@@ -866,7 +871,8 @@ class Tracker(nn.Module):
         app = app / wsum
         # What cannot be seen is neither evidence for nor against a pose: its share gets a
         # fixed, low score, so that a limb passing behind the body may stay there.
-        return app * (0.4 + 0.6 * sc.coverage) + cfg.hidden_score * (1 - sc.coverage)
+        match = app * (0.4 + 0.6 * sc.coverage) + cfg.hidden_score * (1 - sc.coverage)
+        return (match, sc.explains) if explains else match
 
     def _candidates(self, model: TrackModel, state: TrackState, maps: FrameMaps,
                     joints: tuple[int, ...], parent_uv: torch.Tensor, parent_cam: torch.Tensor,
@@ -983,8 +989,10 @@ class Tracker(nn.Module):
 
         m = g * b * 2 * n
         origin = p_cam.expand(g, b, 2, n, 3).reshape(m, 3)
-        match = self._score(model, maps, grp.coarse if coarse else grp.templates,
-                            r_glob.reshape(m, 3, 3), origin)
+        scored = self._score(model, maps, grp.coarse if coarse else grp.templates,
+                             r_glob.reshape(m, 3, 3), origin,
+                             explains=cfg.w_explain > 0 and name not in _SIGMA_THETA)
+        match, explains = scored if isinstance(scored, tuple) else (scored, None)
 
         # Priors (each (G, B, 2, n)).
         uv_flat = cand_uv[:, :, None].expand(g, b, 2, n, 2)
@@ -1004,6 +1012,12 @@ class Tracker(nn.Module):
                   "depth": cfg.w_depth * _bounded(z2d)}
         total = match.view(g, b, 2, n) - priors["motion"] - priors["length"] - priors["depth"]
         total = total - 0.3 * (~feasible)[:, :, None, :].to(dt)
+        if explains is not None:
+            # Foreground no placed segment covers, explained: a limb folded onto its parent or
+            # lying on the torso (both in front of them and matching as well) explains little
+            # of it, the limb where it really is more; times the 2D length, so that a limb
+            # shortened along its true line explains less than the whole of it.
+            total = total + cfg.w_explain * explains.view(g, b, 2, n) * ratio_f
         if leg is not None and cfg.w_limits > 0:
             unit = bone / length[:, None, None, None, None]
             total = total - cfg.w_limits * _leg_limit(unit, *leg)
@@ -1536,9 +1550,10 @@ def _square_offsets(radius: int, device: torch.device, dtype: torch.dtype) -> to
 
 PROBED_PRIORS = ("motion", "length", "depth")    # the priors whose costs TruthProbe records
 _FORCE_BONUS = 10.0     # TruthProbe.force: far above any match (at most 1) less the priors
-# The match's terms TruthProbe records, and the Scores fields they are.
+# The terms TruthProbe records, and the Scores fields they are: the match's, and the
+# foreground explained (``w_explain``, added to the limbs' totals beside the priors).
 PROBED_TERMS = {"hist": "bhattacharyya", "layout": "agreement", "coverage": "coverage",
-                "foreground": "foreground", "edge": "edge"}
+                "foreground": "foreground", "edge": "edge", "explains": "explains"}
 
 
 @dataclass
@@ -1564,8 +1579,8 @@ class TruthProbe:
             farther, best u, best v, best match, best total, then for the motion,
             foreshortening and depth priors (:data:`PROBED_PRIORS`) each its cost to the offer
             at its better-scoring root and to the best, then the same two for each term of
-            the match (:data:`PROBED_TERMS`: histogram, layout, coverage, foreground, edge;
-            NaN where not scored))``: the offered candidate's about
+            the match and the foreground explained (:data:`PROBED_TERMS`: histogram, layout,
+            coverage, foreground, edge, explains; NaN where not scored))``: the offered candidate's about
             the best parent hypothesis (the truth, or where the bone cannot reach it from that
             parent the nearest point it can), the best over all candidates but the offered
             ones (the pass's best, before the fine pass refines it); a frame's later passes (a
