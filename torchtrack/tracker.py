@@ -28,22 +28,21 @@ per-pixel colour-layout term next to the histogram, an edge term (``w_edge``: pa
 across each rectangle's long sides, the inner one of the part's colours, the outer one not; a
 template too small for its part lies inside its colour and loses it), foreground weighting,
 bounded motion / foreshortening (the torso's stiffer than the limbs', ``w_length_torso``) /
-depth-velocity / torso-stiffness priors, the legs' joint
-limits (``w_limits``: of a knee's or an ankle's two depth roots, the one a body can take),
-beam search over limb chains, the root's scale searched per frame and its search widened
-while it matches poorly, both depth roots kept, a fixed low score for the share of a template
-that cannot be seen (``hidden_score``: a limb behind the body is not forced out), a reward
-for the foreground a limb covers where no placed segment lies (``w_explain``: a forearm folded
-onto its upper arm or lying on the chest matches its colours as well as the true one, but
-explains less of the body), and self-recovery of lost limbs (``leg_restart``, ``arm_restart``: where a pair leaves the
-foreground it can reach unexplained, it is placed again from the annotated pose, see
-``Tracker._restart``), and the body's turn about its vertical axis (``turn_candidates``:
-shoulders and hips turned together before the limbs are searched, see ``Tracker._turn``), a
-gait prior while the body walks (``w_gait``, off by default: the two legs, and the two arms,
-swing against each other, see :func:`_gait_penalty`), a girdle prior (``w_girdle``: both
-hips keep the line through the pelvis they were annotated with, one rigid bone); the
-written 3D pose reads each bone's foreshortening ``foreshortening_bias`` nearer 1
-(:func:`_unleaned`).
+depth-velocity / torso-stiffness priors, the legs' joint limits (``w_limits``: of a knee's or
+an ankle's two depth roots, the one a body can take), beam search over limb chains, the root's
+scale searched per frame and its search widened while it matches poorly, both depth roots kept,
+a fixed low score for the share of a template that cannot be seen (``hidden_score``: a limb
+behind the body is not forced out), a reward for the foreground a limb covers where no placed
+segment lies (``w_explain``: a forearm folded onto its upper arm or lying on the chest matches
+its colours as well as the true one, but explains less of the body), and self-recovery of lost
+limbs (``leg_restart``, ``arm_restart``: where a pair leaves the foreground it can reach
+unexplained, it is placed again from the annotated pose, see ``Tracker._restart``), and the
+body's turn about its vertical axis (``turn_candidates``: shoulders and hips turned together
+before the limbs are searched, see ``Tracker._turn``), a gait prior while the body walks
+(``w_gait``, off by default: the two legs, and the two arms, swing against each other, see
+:func:`_gait_penalty`), a girdle prior (``w_girdle``: both hips keep the line through the
+pelvis they were annotated with, one rigid bone); the written 3D pose reads each bone's
+foreshortening ``foreshortening_bias`` nearer 1 (:func:`_unleaned`).
 
 Conventions: see :mod:`torchtrack.skeleton` (axes, Euler order) and :mod:`torchtrack.camera`.
 Everything per frame lives in :class:`TrackState`; what is fixed for a video lives in
@@ -989,10 +988,10 @@ class Tracker(nn.Module):
 
         m = g * b * 2 * n
         origin = p_cam.expand(g, b, 2, n, 3).reshape(m, 3)
+        explain = cfg.w_explain > 0 and name not in _SIGMA_THETA      # the limbs' joints
         scored = self._score(model, maps, grp.coarse if coarse else grp.templates,
-                             r_glob.reshape(m, 3, 3), origin,
-                             explains=cfg.w_explain > 0 and name not in _SIGMA_THETA)
-        match, explains = scored if isinstance(scored, tuple) else (scored, None)
+                             r_glob.reshape(m, 3, 3), origin, explains=explain)
+        match, explains = scored if explain else (scored, None)
 
         # Priors (each (G, B, 2, n)).
         uv_flat = cand_uv[:, :, None].expand(g, b, 2, n, 2)
@@ -1580,12 +1579,12 @@ class TruthProbe:
             foreshortening and depth priors (:data:`PROBED_PRIORS`) each its cost to the offer
             at its better-scoring root and to the best, then the same two for each term of
             the match and the foreground explained (:data:`PROBED_TERMS`: histogram, layout,
-            coverage, foreground, edge, explains; NaN where not scored))``: the offered candidate's about
-            the best parent hypothesis (the truth, or where the bone cannot reach it from that
-            parent the nearest point it can), the best over all candidates but the offered
-            ones (the pass's best, before the fine pass refines it); a frame's later passes (a
-            pair placed again, a restart) add rows after its first. Where a pair is placed
-            together and only one of it is probed, the other is drawn as ever.
+            coverage, foreground, edge, explains; NaN where not scored))``: the offered
+            candidate's about the best parent hypothesis (the truth, or where the bone cannot
+            reach it from that parent the nearest point it can), the best over all candidates
+            but the offered ones (the pass's best, before the fine pass refines it); a frame's
+            later passes (a pair placed again, a restart) add rows after its first. Where a
+            pair is placed together and only one of it is probed, the other is drawn as ever.
         scores: the last :class:`~torchtrack.cardboard.Scores` the tracker computed (it sets
             them), whose terms :meth:`record` reads.
     """
