@@ -17,6 +17,7 @@ depth_reach: 0.02            # largest nudge per frame of the root's predicted d
 w_hist: 1.0                  # weight of the colour-histogram Bhattacharyya coefficient
 w_layout: 1.0                # weight of the per-pixel colour agreement with the deformed template
 w_foreground: 0.5            # weight of the share of foreground pixels under the template
+see_through: 0.5             # an arm whose colours differ from the chest's (Bhattacharyya of their first-frame histograms below this) sees through the torso's rectangles where a pixel shows one of the arm's colours and none of the torso's: a bare forearm across the shirt (0: off)
 w_explain: 0.3               # weight of the foreground a limb's candidate covers where no placed segment lies, times its 2D length over the bone's: a limb folded onto its parent or lying on the torso explains little (0: off)
 w_edge: 0.2                  # weight of the share of edge pairs along the template's long sides that cross its outline: inner point of the part's colours, outer not (0: off)
 hidden_score: 0.15           # match credited for a template's share that cannot be seen (hidden by a nearer part, claimed, outside the frame)

@@ -231,6 +231,42 @@ def test_occlusion_by_nearer_segment(generator):
             torch.testing.assert_close(getattr(fast, f), getattr(ref, f), atol=1e-6, rtol=0)
 
 
+
+def test_a_part_sees_through_an_occluder_where_the_pixel_shows_its_colours(generator):
+    """An occluder in front over the left half that does not show its own colours there
+    (``unshown``): a template scored with ``see_through`` sees the pixels that show one of
+    its own colours (here all of them: it was cut from this frame) and may explain them;
+    without it, or where the occluder shows itself, they stay hidden and covered."""
+    frame, card = _build(generator)
+    joints = _joints()
+    r = JOINT_INDEX["spine"] - 1
+    tpl = card.segment(r)
+    rot = card.rest_rotation[r][None]
+    origin = _origin(joints[0])[None]
+    uv, depth = deform_template(tpl.local, rot, origin, F_PX, C_PX)
+    left = uv[0, :, 0] < joints[0, 0]
+    buf = splat_depth(new_depth_buffer(H, W, depth), uv[0][left], depth[0][left] - 0.5, radius=0)
+    unshown = torch.isfinite(buf)
+    bins = quantize_colors(frame)
+    share = ((tpl.weight * ~left).sum() / tpl.weight.sum()).item()
+    own = tpl.part_bins[bins[uv[0, :, 1].round().long(), uv[0, :, 0].round().long()]]
+    seen = ((tpl.weight * (~left | own)).sum() / tpl.weight.sum()).item()
+    assert share < seen <= 1.0
+    maps = prepare_frame(bins, depth_buffer=buf, unshown=unshown)
+    cases = ((replace(maps, see_through=True), unshown, seen),     # seen through
+             (maps, None, share),                                 # not asked: hidden
+             (replace(prepare_frame(bins, depth_buffer=buf,       # the occluder shows itself
+                                    unshown=torch.zeros_like(unshown)), see_through=True),
+              torch.zeros_like(unshown), share))
+    for frame_maps, mask, want in cases:
+        fast = score_candidates(frame_maps, uv, tpl, depth)
+        assert fast.coverage.item() == pytest.approx(want, abs=1e-6)
+        assert fast.explains.item() == pytest.approx(want, abs=1e-6)
+        ref = score_candidates_reference(frame, uv, tpl, depth=depth, depth_buffer=buf,
+                                         unshown=mask)
+        for f in ("bhattacharyya", "agreement", "coverage", "explains"):
+            torch.testing.assert_close(getattr(fast, f), getattr(ref, f), atol=1e-6, rtol=0)
+
 def test_splat_matches_loop(generator):
     uv = torch.rand(20, 2, generator=generator, dtype=torch.float64) * torch.tensor([W, H]) - 2
     depth = torch.rand(20, generator=generator, dtype=torch.float64) + 1

@@ -1159,3 +1159,31 @@ def _tiny_yaml(folder) -> str:
     path.write_text("".join(f"{k}: {v}\n" for k, v in TINY.to_dict().items()
                             if v != default[k]))
     return str(path)
+
+
+def test_splat_marks_where_a_torso_segment_does_not_show_its_colours():
+    """``_splat_into`` with an ``unshown`` map: a torso segment's write marks the pixels it
+    makes nearer whose bin is none of its own colours; a limb's nearer write clears the mark;
+    a farther write leaves it. Against a plain loop over the written pixels."""
+    from torchtrack.cardboard import prepare_frame
+    from torchtrack.tracker import _splat_into
+    height, width, k = 6, 8, 10
+    bins = torch.arange(height * width).reshape(height, width) % k
+    maps = prepare_frame(bins, depth_buffer=torch.full((height, width), math.inf),
+                         margin_m=0.0, num_bins_k=k,
+                         unshown=torch.zeros(height, width, dtype=torch.bool))
+    maps = replace(maps, depth=maps.depth.float())
+    own = torch.zeros(k + 1, dtype=torch.bool)
+    own[:5] = True                                         # the torso's colours: bins 0-4
+    uv = torch.tensor([[2.0, 2.0], [5.0, 3.0]])
+    _splat_into(maps, uv, torch.tensor([2.0, 2.0]), 1, own)
+    grid = maps.unshown.view(height + 2, width + 2)[1:-1, 1:-1]
+    written = torch.isfinite(maps.depth.view(height + 2, width + 2)[1:-1, 1:-1])
+    assert int(written.sum()) == 18
+    assert torch.equal(grid, written & (bins >= 5))
+    # A limb in front over the first square clears it; one behind over the second does not.
+    _splat_into(maps, uv[:1], torch.tensor([1.0]), 1)
+    _splat_into(maps, uv[1:], torch.tensor([3.0]), 1)
+    first = torch.zeros(height, width, dtype=torch.bool)
+    first[1:4, 1:4] = True
+    assert torch.equal(grid, written & (bins >= 5) & ~first)

@@ -72,7 +72,8 @@ class Template:
             rectangle's long sides (:func:`edge_points`: ``E`` just inside, then the ``E``
             just outside), or None: :func:`score_poses` then also gives each pose's edge score.
         part_bins: ``(K + 1,)`` bool, the bins that hold at least ``EDGE_PART`` of the
-            reference histogram (the part's own colours; never the sentinel), with ``edge_h``.
+            reference histogram (the part's own colours; never the sentinel): the edge
+            pairs' test, and what :attr:`FrameMaps.see_through` lets the part see.
         bins_small: ``bins`` in the frame maps' dtype (``uint8`` when ``K < 255``, else int32).
     """
     local: torch.Tensor
@@ -95,11 +96,11 @@ class Template:
         ``(2 E, 3)`` edge points, if any)."""
         local_h = torch.cat([local.T, local.new_ones(1, local.shape[0])], 0)
         sqrt_ref = torch.cat([ref_hist.clamp_min(0).sqrt(), ref_hist.new_zeros(1)])
-        edge_h = part = None
+        edge_h = None
+        part = torch.cat([ref_hist >= EDGE_PART, ref_hist.new_zeros(1, dtype=torch.bool)])
         radius = local.norm(dim=-1).max()
         if edges is not None:
             edge_h = torch.cat([edges.T, edges.new_ones(1, edges.shape[0])], 0).contiguous()
-            part = torch.cat([ref_hist >= EDGE_PART, ref_hist.new_zeros(1, dtype=torch.bool)])
             radius = torch.maximum(radius, edges.norm(dim=-1).max())
         local_h = local_h.contiguous()
         small = bins.to(torch.uint8 if ref_hist.shape[-1] < 255 else torch.int32)
@@ -111,8 +112,9 @@ class Template:
         return self.local.shape[0]
 
     def without_edges(self) -> "Template":
-        """The template without its edge pairs (no edge score; the same ``radius``)."""
-        return replace(self, edge_h=None, part_bins=None)
+        """The template without its edge pairs (no edge score; the same ``radius``; its own
+        colours ``part_bins`` kept)."""
+        return replace(self, edge_h=None)
 
     def subset(self, index: torch.Tensor) -> "Template":
         """The template restricted to pixels ``index`` ``(P_eval,)`` (reference unchanged)."""
@@ -493,6 +495,13 @@ class FrameMaps:
             or None. float16 is exact to about 2 mm at 4 m, well inside any useful margin.
         height, width: the frame's ``H``, ``W``; num_bins: ``K``.
         margin_m: the occlusion margin already added to ``depth``.
+        unshown: ``((H + 2) * (W + 2),)`` bool or None: where the nearest placed segment that
+            marks its pixels (:func:`torchtrack.tracker._splat_into`) does not show one of its
+            own colours there.
+        see_through: score templates seeing through those pixels: one that lies behind sees
+            such a pixel (it is neither hidden nor covered) where the pixel shows one of the
+            template's own colours (:attr:`Template.part_bins`): a bare forearm across the
+            shirt is not hidden by the chest, nor is its skin the chest's to explain.
     """
     bins: torch.Tensor
     fg: torch.Tensor | None
@@ -501,6 +510,8 @@ class FrameMaps:
     width: int
     num_bins: int
     margin_m: float = 0.0
+    unshown: torch.Tensor | None = None
+    see_through: bool = False
 
     @property
     def stride(self) -> int:
@@ -534,7 +545,8 @@ def _pad_flat(x: torch.Tensor, value) -> torch.Tensor:
 
 def prepare_frame(bins: torch.Tensor, *, fg: torch.Tensor | None = None,
                   claimed: torch.Tensor | None = None, depth_buffer: torch.Tensor | None = None,
-                  margin_m: float = 0.03, num_bins_k: int | None = None) -> FrameMaps:
+                  margin_m: float = 0.03, num_bins_k: int | None = None,
+                  unshown: torch.Tensor | None = None) -> FrameMaps:
     """Fold the frame's bins, claims, foreground and occluders into lookup maps.
 
     Args:
@@ -545,6 +557,8 @@ def prepare_frame(bins: torch.Tensor, *, fg: torch.Tensor | None = None,
         depth_buffer: ``(H, W)`` depths of placed segments (:func:`splat_depth`), or None.
         margin_m: a pixel is hidden where ``depth_buffer < its depth - margin_m``.
         num_bins_k: ``K`` (default: the histogram module's).
+        unshown: ``(H, W)`` bool, placed pixels that do not show their segment's colours
+            (:attr:`FrameMaps.unshown`), or None.
 
     Returns:
         :class:`FrameMaps`.
@@ -567,7 +581,12 @@ def prepare_frame(bins: torch.Tensor, *, fg: torch.Tensor | None = None,
     if depth_buffer is not None:
         check_tensor(depth_buffer, "depth_buffer", [height, width], finite=False)
         depth_map = _pad_flat((depth_buffer + margin_m).to(torch.float16), math.inf)
-    return FrameMaps(_pad_flat(small, k), fg_map, depth_map, height, width, k, float(margin_m))
+    unshown_map = None
+    if unshown is not None:
+        check_tensor(unshown, "unshown", [height, width])
+        unshown_map = _pad_flat(unshown.to(torch.uint8), 0).bool()
+    return FrameMaps(_pad_flat(small, k), fg_map, depth_map, height, width, k, float(margin_m),
+                     unshown_map)
 
 
 def splat_maps(maps: FrameMaps, uv_px: torch.Tensor, depth: torch.Tensor | None = None, *,
@@ -602,7 +621,7 @@ def splat_maps(maps: FrameMaps, uv_px: torch.Tensor, depth: torch.Tensor | None 
     if claim:
         bins = bins.index_fill(0, flat, maps.num_bins)
         fg = None if fg is None else fg.index_fill(0, flat, 0)
-    return FrameMaps(bins, fg, new_depth, maps.height, maps.width, maps.num_bins, maps.margin_m)
+    return replace(maps, bins=bins, fg=fg, depth=new_depth)
 
 
 # --------------------------------------------------------------------------------------------
@@ -654,7 +673,14 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
     if maps.depth is not None and depth is not None:
         placed = maps.depth.index_select(0, flat.reshape(-1)).view(n, p)
         hidden = placed < depth
-        free = placed.isinf().view(torch.uint8)
+        free = placed.isinf()
+        if maps.see_through and maps.unshown is not None and template.part_bins is not None:
+            index = flat.reshape(-1)
+            own = template.part_bins.index_select(0, maps.bins.index_select(0, index).long())
+            through = (maps.unshown.index_select(0, index) & own).view(n, p)
+            hidden = hidden & ~through
+            free = free | through
+        free = free.view(torch.uint8)
         if maps.bins.dtype == torch.uint8:
             shown = (~hidden).view(torch.uint8)
         else:
@@ -868,6 +894,7 @@ def score_candidates_reference(image: torch.Tensor, uv_px: torch.Tensor, templat
                                claimed: torch.Tensor | None = None,
                                depth_buffer: torch.Tensor | None = None,
                                fg: torch.Tensor | None = None, margin_m: float = 0.03,
+                               unshown: torch.Tensor | None = None,
                                soft: bool = False, order: str = "bgr") -> Scores:
     """The plain path: kornia bilinear colours, explicit masks, histograms of those colours.
 
@@ -878,6 +905,8 @@ def score_candidates_reference(image: torch.Tensor, uv_px: torch.Tensor, templat
         image: ``(C, H, W)`` float in ``[0, 1]`` or ``(H, W, 3)`` uint8.
         uv_px: ``(N, P, 2)``; depth: ``(N, P)`` or None.
         claimed, fg, depth_buffer: ``(H, W)`` maps or None.
+        unshown: ``(H, W)`` bool or None: seen through where the pixel shows one of the
+            template's own colours (:attr:`FrameMaps.see_through`).
 
     Returns:
         :class:`Scores`.
@@ -891,8 +920,12 @@ def score_candidates_reference(image: torch.Tensor, uv_px: torch.Tensor, templat
     flat = (pix[..., 1].clamp(0, height - 1) * width + pix[..., 0].clamp(0, width - 1))
     if claimed is not None:
         valid = valid & ~claimed.reshape(-1)[flat]
+    through = torch.zeros_like(valid)
+    if unshown is not None:
+        own = template.part_bins[color_bins(colors.detach(), order)]
+        through = unshown.reshape(-1)[flat] & own
     if depth_buffer is not None and depth is not None:
-        valid = valid & ~(depth_buffer.reshape(-1)[flat] < depth - margin_m)
+        valid = valid & ~((depth_buffer.reshape(-1)[flat] < depth - margin_m) & ~through)
     w = template.weight * valid                                        # (N, P)
     k = template.ref_hist.shape[0]
     if soft:
@@ -907,8 +940,8 @@ def score_candidates_reference(image: torch.Tensor, uv_px: torch.Tensor, templat
     coverage = wsum / template.weight.sum()
     fg_px = fg.reshape(-1)[flat] if fg is not None else torch.ones_like(w)
     foreground = (fg_px * w).sum(-1) / denom if fg is not None else torch.ones_like(wsum)
-    free = (~torch.isfinite(depth_buffer.reshape(-1)[flat]) if depth_buffer is not None
-            else torch.ones_like(valid))
+    free = (~torch.isfinite(depth_buffer.reshape(-1)[flat]) | through
+            if depth_buffer is not None else torch.ones_like(valid))
     explains = (fg_px * w * free).sum(-1) / template.weight.sum()
     return Scores(bc, agreement, coverage, foreground, explains)
 

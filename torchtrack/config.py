@@ -41,6 +41,7 @@ class TrackerConfig:
     w_hist: float = 1.0             # weight of the colour-histogram Bhattacharyya coefficient
     w_layout: float = 1.0           # weight of the per-pixel colour agreement with the deformed template
     w_foreground: float = 0.5       # weight of the share of foreground pixels under the template
+    see_through: float = 0.5        # an arm whose colours differ from the chest's (Bhattacharyya of their first-frame histograms below this) sees through the torso's rectangles where a pixel shows one of the arm's colours and none of the torso's: a bare forearm across the shirt (0: off)
     w_explain: float = 0.3          # weight of the foreground a limb's candidate covers where no placed segment lies, times its 2D length over the bone's: a limb folded onto its parent or lying on the torso explains little (0: off)
     w_edge: float = 0.2             # weight of the share of edge pairs along the template's long sides that cross its outline: inner point of the part's colours, outer not (0: off)
     hidden_score: float = 0.15      # match credited for a template's share that cannot be seen (hidden by a nearer part, claimed, outside the frame)
@@ -118,7 +119,7 @@ def _check(cfg: TrackerConfig, source: str) -> None:
                         f"({cfg.template_pixels})")
     if not 1.0 < cfg.fov_deg < 170.0:
         raise UserError(f"{source}: fov_deg must be between 1 and 170 degrees")
-    for name in ("leg_restart", "arm_restart"):
+    for name in ("leg_restart", "arm_restart", "see_through"):
         if not 0.0 <= getattr(cfg, name) <= 1.0:
             raise UserError(f"{source}: {name} must be between 0 (never) and 1")
     if not 0.0 < cfg.torso_share <= 1.0:

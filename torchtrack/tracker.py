@@ -34,7 +34,10 @@ scale searched per frame and its search widened while it matches poorly, both de
 a fixed low score for the share of a template that cannot be seen (``hidden_score``: a limb
 behind the body is not forced out), a reward for the foreground a limb covers where no placed
 segment lies (``w_explain``: a forearm folded onto its upper arm or lying on the chest matches
-its colours as well as the true one, but explains less of the body), and self-recovery of lost
+its colours as well as the true one, but explains less of the body), arms of other colours
+than the chest seeing through the torso's rectangles where a pixel shows the arm's colours and
+none of the torso's (``see_through``: a bare forearm held across the shirt; the depth map alone
+hid it behind the chest, see :func:`_splat_into`), and self-recovery of lost
 limbs (``leg_restart``, ``arm_restart``: where a pair leaves the foreground it can reach
 unexplained, it is placed again from the annotated pose, see ``Tracker._restart``), and the
 body's turn about its vertical axis (``turn_candidates``: shoulders and hips turned together
@@ -123,6 +126,7 @@ _GAIT_FULL = 0.02       # a limb's lead times its pair's (in limb lengths) of a 
 _PARTNER = {a: b for pair in _TURN_PAIRS for a, b in (pair, pair[::-1])}   # the other side
 _GIRDLE_SIGMA = 0.25    # the girdle prior's width (radians off one line through the parent)
 _TORSO_CARDS = (_IDX["spine"], _IDX["neck"])   # the abdomen's and the chest's rectangles
+_SEE_THROUGH = tuple(_IDX[n] for n in ("r_elbow", "r_wrist", "l_elbow", "l_wrist"))
 _SPLAT_ENDS = 0.15      # template ends left unclaimed (they overlap the neighbours)
 _BG_EVERY = 3           # frames between background-model updates
 
@@ -151,6 +155,9 @@ class TrackModel:
         narrow: how wide the abdomen's and the chest's rectangles in ``templates`` are, over
             their annotated width (below 1 in a frame's copy where the body has turned, see
             ``torso_depth``).
+        see_through: the arm joints (elbows, wrists) whose segment's colours differ from the
+            chest's (``see_through``): they see through the torso's rectangles where a pixel
+            shows their colours and not the torso's (:attr:`FrameMaps.see_through`).
     """
     bone_lengths: torch.Tensor
     root_scale: float
@@ -167,6 +174,7 @@ class TrackModel:
     coarse: tuple[Template, ...] | None = None
     groups: dict = field(default_factory=dict, compare=False, repr=False)
     narrow: float = 1.0
+    see_through: frozenset = frozenset()
 
 
 @dataclass(frozen=True)
@@ -494,9 +502,13 @@ class Tracker(nn.Module):
             gen_c = torch.Generator().manual_seed(cfg.seed + 1)
             coarse = tuple(tpl.subset(torch.randperm(cfg.eval_pixels, generator=gen_c)[
                 :cfg.coarse_pixels].sort().values.to(device)) for tpl in templates)
+        chest = templates[_IDX["neck"] - 1].ref_hist
+        see_through = frozenset(
+            j for j in _SEE_THROUGH
+            if float((templates[j - 1].ref_hist * chest).sqrt().sum()) < cfg.see_through)
         model = TrackModel(lengths, scale, float(focal_px), principal, renderer, subsets,
                            tuple(radius), (width, height), uv0, angles0, templates,
-                           tuple(splat_local), coarse)
+                           tuple(splat_local), coarse, see_through=see_through)
         background, known = None, None
         if cfg.foreground:
             background = frame_t.float()
@@ -581,6 +593,9 @@ class Tracker(nn.Module):
         # The depth map holds float16 values (see _splat_into) stored as float32, so that the
         # per-candidate lookups compare without a conversion (float16 -> float32 is exact).
         maps = replace(maps, depth=maps.depth.float())
+        if model.see_through:
+            maps = replace(maps, unshown=torch.zeros(maps.depth.shape, dtype=torch.bool,
+                                                     device=device))
         unoccluded = replace(maps, depth=None)    # bins and foreground: never written in place
 
         uv = state.uv.clone()
@@ -989,6 +1004,8 @@ class Tracker(nn.Module):
         m = g * b * 2 * n
         origin = p_cam.expand(g, b, 2, n, 3).reshape(m, 3)
         explain = cfg.w_explain > 0 and name not in _SIGMA_THETA      # the limbs' joints
+        if maps.unshown is not None and all(j in model.see_through for j in joints):
+            maps = replace(maps, see_through=True)
         scored = self._score(model, maps, grp.coarse if coarse else grp.templates,
                              r_glob.reshape(m, 3, 3), origin, explains=explain)
         match, explains = scored if explain else (scored, None)
@@ -1300,7 +1317,8 @@ class Tracker(nn.Module):
         pix_uv, pix_z = _deform(model.splat_local[seg], placed.rot[best][None],
                                         cam[PARENTS[j]][None], model.focal_px,
                                         model.principal_px)
-        _splat_into(maps, pix_uv[0], pix_z[0] - _OCCLUSION_M, model.splat_radius[seg])
+        _splat_into(maps, pix_uv[0], pix_z[0] - _OCCLUSION_M, model.splat_radius[seg],
+                    model.templates[seg].part_bins if JOINTS[j] in TORSO_ORDER else None)
 
     # ----------------------------------------------------------------------------------------
     # Foreground
@@ -1518,10 +1536,15 @@ def _dilate(mask: torch.Tensor, size: int) -> torch.Tensor:
     return x[0, 0] > 0
 
 
-def _splat_into(maps: FrameMaps, uv: torch.Tensor, values: torch.Tensor, radius: int) -> None:
+def _splat_into(maps: FrameMaps, uv: torch.Tensor, values: torch.Tensor, radius: int,
+                own: torch.Tensor | None = None) -> None:
     """Write ``min(map, value)`` over a ``(2r+1)^2`` square around each point into the padded
     depth map of ``maps`` (in place: the maps belong to this frame's step). Values are rounded
-    to float16 first (the :class:`FrameMaps` depth precision), whatever the map's dtype."""
+    to float16 first (the :class:`FrameMaps` depth precision), whatever the map's dtype.
+
+    Where ``maps.unshown`` is kept, each pixel this write makes nearer is marked there: unshown
+    where the frame shows none of the segment's own colours ``own`` (``(K + 1,)`` bool, a
+    torso segment's :attr:`Template.part_bins`), shown wherever ``own`` is None (a limb)."""
     width, height = maps.width, maps.height
     off = _square_offsets(radius, uv.device, uv.dtype)                         # (D, 2)
     pts = (uv[:, None, :] + off[None]).reshape(-1, 2)                          # (M*D, 2)
@@ -1532,6 +1555,13 @@ def _splat_into(maps: FrameMaps, uv: torch.Tensor, values: torch.Tensor, radius:
     flat = torch.where(ok, (v + 1) * (width + 2) + (u + 1), 0)
     vals = values.to(torch.float16).to(maps.depth.dtype)[:, None].expand(-1, off.shape[0])
     vals = vals.reshape(-1).masked_fill(~ok, math.inf)
+    if maps.unshown is not None and maps.depth.numel() == maps.unshown.numel():
+        index = flat.index_select(0, (vals < maps.depth.index_select(0, flat)).nonzero()[:, 0])
+        if own is None:
+            mark = torch.zeros_like(index, dtype=torch.bool)
+        else:
+            mark = ~own.index_select(0, maps.bins.index_select(0, index).long())
+        maps.unshown.index_put_((index,), mark)
     maps.depth.scatter_reduce_(0, flat, vals, reduce="amin")
 
 
