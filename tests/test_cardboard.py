@@ -203,7 +203,9 @@ def test_out_of_frame_and_behind_camera(generator):
     assert not in_frame(uv[2], H, W).any()
 
 
-def test_occlusion_by_nearer_segment(generator):
+def _half_occluded(generator):
+    """The spine's template at its annotated pose, and an occluder 0.5 m nearer over the left
+    half of its rectangle: ``(frame, template, uv, depth, left, depth buffer)``."""
     frame, card = _build(generator)
     joints = _joints()
     r = JOINT_INDEX["spine"] - 1
@@ -211,9 +213,13 @@ def test_occlusion_by_nearer_segment(generator):
     rot = card.rest_rotation[r][None]
     origin = _origin(joints[0])[None]
     uv, depth = deform_template(tpl.local, rot, origin, F_PX, C_PX)
-    # An occluder 0.5 m nearer over the left half of the rectangle.
     left = uv[0, :, 0] < joints[0, 0]
     buf = splat_depth(new_depth_buffer(H, W, depth), uv[0][left], depth[0][left] - 0.5, radius=0)
+    return frame, tpl, uv, depth, left, buf
+
+
+def test_occlusion_by_nearer_segment(generator):
+    frame, tpl, uv, depth, left, buf = _half_occluded(generator)
     behind = splat_depth(new_depth_buffer(H, W, depth), uv[0][left], depth[0][left] + 0.5, radius=0)
     bins = quantize_colors(frame)
     occluded = score_candidates(prepare_frame(bins, depth_buffer=buf), uv, tpl, depth)
@@ -231,21 +237,12 @@ def test_occlusion_by_nearer_segment(generator):
             torch.testing.assert_close(getattr(fast, f), getattr(ref, f), atol=1e-6, rtol=0)
 
 
-
 def test_a_part_sees_through_an_occluder_where_the_pixel_shows_its_colours(generator):
     """An occluder in front over the left half that does not show its own colours there
     (``unshown``): a template scored with ``see_through`` sees the pixels that show one of
     its own colours (here all of them: it was cut from this frame) and may explain them;
     without it, or where the occluder shows itself, they stay hidden and covered."""
-    frame, card = _build(generator)
-    joints = _joints()
-    r = JOINT_INDEX["spine"] - 1
-    tpl = card.segment(r)
-    rot = card.rest_rotation[r][None]
-    origin = _origin(joints[0])[None]
-    uv, depth = deform_template(tpl.local, rot, origin, F_PX, C_PX)
-    left = uv[0, :, 0] < joints[0, 0]
-    buf = splat_depth(new_depth_buffer(H, W, depth), uv[0][left], depth[0][left] - 0.5, radius=0)
+    frame, tpl, uv, depth, left, buf = _half_occluded(generator)
     unshown = torch.isfinite(buf)
     bins = quantize_colors(frame)
     share = ((tpl.weight * ~left).sum() / tpl.weight.sum()).item()
