@@ -264,6 +264,7 @@ def test_a_part_sees_through_an_occluder_where_the_pixel_shows_its_colours(gener
         for f in ("bhattacharyya", "agreement", "coverage", "explains"):
             torch.testing.assert_close(getattr(fast, f), getattr(ref, f), atol=1e-6, rtol=0)
 
+
 def test_splat_matches_loop(generator):
     uv = torch.rand(20, 2, generator=generator, dtype=torch.float64) * torch.tensor([W, H]) - 2
     depth = torch.rand(20, generator=generator, dtype=torch.float64) + 1

@@ -670,13 +670,15 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
     weight = template.weight
     shown = None                                   # (N, P) uint8: 1 where not hidden
     free = None                                    # (N, P) uint8: 1 where nothing is placed
+    got = None                                     # (N, P) bins, where looked up early
     if maps.depth is not None and depth is not None:
         placed = maps.depth.index_select(0, flat.reshape(-1)).view(n, p)
         hidden = placed < depth
         free = placed.isinf()
-        if maps.see_through and maps.unshown is not None and template.part_bins is not None:
+        if maps.see_through and maps.unshown is not None:
             index = flat.reshape(-1)
-            own = template.part_bins.index_select(0, maps.bins.index_select(0, index).long())
+            got = maps.bins.index_select(0, index).view(n, p)
+            own = template.part_bins.index_select(0, got.reshape(-1).long())
             through = (maps.unshown.index_select(0, index) & own).view(n, p)
             hidden = hidden & ~through
             free = free | through
@@ -687,7 +689,9 @@ def _score_index(maps: FrameMaps, flat: torch.Tensor, depth: torch.Tensor | None
             # A hidden pixel looks up padded index 0 instead, a border pixel: sentinel bin K
             # and foreground 0, as if masked.
             flat = flat.masked_fill(hidden, 0)
-    got = maps.bins.index_select(0, flat.reshape(-1)).view(n, p)      # (N, P) bins
+            got = None
+    if got is None:
+        got = maps.bins.index_select(0, flat.reshape(-1)).view(n, p)  # (N, P) bins
     if shown is not None:
         # Hidden pixels read the sentinel bin K, the largest: byte arithmetic is far cheaper
         # here than a masked_fill (measured: 23 against 148 us for 512 x 256).
