@@ -15,7 +15,11 @@ already in ``--out`` are reused (delete them to rerun).
 Why: one run's mean error varies by one to several pixels with the seed alone on these
 clips, as much as most changes to the tracker are worth. A difference within about two
 standard errors is noise: on the suite's walk, 24 seeds of one change went -0.39 px over
-seeds 0-11 and +0.01 over seeds 12-23.
+seeds 0-11 and +0.01 over seeds 12-23. And the defaults were chosen by what won on seeds 0-2:
+there they score better than on other seeds (8.70 px against 8.96 on seeds 3-5 and 9.19 on
+6-8, six clips, 200 frames; clutter 12.7 against 13.8, docs/RESULTS.md, twenty-eighth
+session), so that a change judged on seeds 0-2 alone looks worse than it is: measure it on
+fresh seeds too.
 """
 from __future__ import annotations
 
