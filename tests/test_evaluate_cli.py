@@ -14,6 +14,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 import evaluate as evaluate_cli  # noqa: E402
 import compare_configs  # noqa: E402
 import depth_signs  # noqa: E402
+import error_budget  # noqa: E402
 import probe_truth  # noqa: E402
 import run_suite  # noqa: E402
 import yaw_error  # noqa: E402
@@ -228,6 +229,52 @@ def test_yaw_error_splits_frontal_and_turned_frames(tmp_path, capsys):
     assert png.stat().st_size > 1000
     assert yaw_error.main([str(tmp_path / "suite"), str(tmp_path / "nothing")]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_error_budget_splits_turned_frames_sides_and_limbs(tmp_path, capsys):
+    """Two seeds of one turning sequence: seed 0 off by 2 px everywhere, seed 1 exact but for
+    its arms given the wrong sides on the turned frames. Each share is worked by hand: the
+    turned frames' and the limbs' shares sum to the mean, and with the arms' sides free seed 1
+    is exact."""
+    from torchtrack.skeleton import JOINT_INDEX, SIDE_SWAP
+
+    F = 10
+    turn = np.radians(np.linspace(0, 90, F))
+    j3 = np.random.default_rng(1).normal(size=(F, 16, 3)) * 0.3 + np.array([0, 0, 4.0])
+    for name, side in (("r_shoulder", -1), ("l_shoulder", 1)):
+        j3[:, JOINT_INDEX[name], 0] = side * 0.2 * np.cos(turn)
+        j3[:, JOINT_INDEX[name], 2] = 4.0 + side * 0.2 * np.sin(turn)
+    j2 = j3[..., :2] / j3[..., 2:] * 800 + 320
+    write_results(tmp_path / "suite" / "seq" / "gt", j2, j3)
+    turned = np.degrees(turn) >= 35                                  # frames 4-9
+    write_results(tmp_path / "runs" / "seed0" / "seq", j2 + np.array([2.0, 0.0]))
+    arms = error_budget.GROUPS["arms"]
+    wrong = j2.copy()
+    wrong[np.ix_(turned, arms)] = j2[turned][:, [SIDE_SWAP[j] for j in arms]]
+    write_results(tmp_path / "runs" / "seed1" / "seq", wrong)
+    arm_err = np.linalg.norm(wrong - j2, axis=-1)                    # (F, 16), 0 off the arms
+    png = tmp_path / "budget.png"
+    assert error_budget.main([str(tmp_path / "suite"), str(tmp_path / "runs"), "--seeds", "0",
+                              "1", "--frontal-deg", "35", "--out", str(png)]) == 0
+    name, runs, *row = capsys.readouterr().out.splitlines()[1].split()
+    assert (name, runs) == ("seq", "2")
+    mean, share, adds, frontal, free, pairs, torso, arm, legs = row
+    seed1 = arm_err.mean()
+    assert float(mean) == pytest.approx((2.0 + seed1) / 2, abs=0.006)
+    assert share == "60%"
+    assert float(adds) == pytest.approx((2.0 * 0.6 + seed1) / 2, abs=0.006)
+    assert float(frontal) == pytest.approx(1.0, abs=0.006)           # (2 + 0) / 2
+    assert float(pairs) == pytest.approx(1.0, abs=0.006)             # seed 1 exact, arms free
+    assert float(free) <= float(mean) + 0.006
+    assert float(torso) + float(arm) + float(legs) == pytest.approx(float(mean), abs=0.02)
+    assert float(arm) == pytest.approx((2.0 * len(arms) / 16 + seed1) / 2, abs=0.006)
+    assert png.stat().st_size > 1000
+    # One folder of results per sequence (no seedN) reads as one run.
+    assert error_budget.main([str(tmp_path / "suite"), str(tmp_path / "runs" / "seed0")]) == 0
+    assert capsys.readouterr().out.splitlines()[1].split()[1:3] == ["1", "2.00"]
+    for bad in (["nope"], ["runs", "--seeds", "7"], ["suite"]):
+        assert error_budget.main([str(tmp_path / "suite"), str(tmp_path / bad[0])] + bad[1:]) == 2
+        assert capsys.readouterr().err.count("\n") == 1
 
 
 def test_depth_signs_tells_flat_bones_from_wrong_signs(tmp_path, capsys):
