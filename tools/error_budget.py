@@ -37,7 +37,7 @@ from torchtrack.errors import UserError  # noqa: E402
 from torchtrack.metrics import (align_to_frames, joint_errors, nearer_sides,  # noqa: E402
                                 read_ground_truth, read_prediction)
 from torchtrack.skeleton import JOINTS, SIDE_SWAP  # noqa: E402
-from yaw_error import torso_yaw_deg  # noqa: E402
+from yaw_error import need_folders, stacked_axes, torso_yaw_deg  # noqa: E402
 
 GROUPS = {
     "torso": [j for j, n in enumerate(JOINTS) if not n.startswith(("r_", "l_"))],
@@ -162,10 +162,7 @@ def print_table(rows) -> None:
 
 
 def plot(rows, path: Path, frontal_deg: float) -> None:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(12, 1.6 * len(rows) + 0.8), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(len(rows), 1))
+    fig, axes = stacked_axes(len(rows))
     for ax, (name, n, _, curve, free, turned) in zip(axes, rows):
         edges = np.flatnonzero(np.diff(np.r_[0, turned.astype(int), 0]))
         for a, b in zip(edges[::2], edges[1::2]):
@@ -187,9 +184,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         suite, runs = Path(args.suite), Path(args.runs)
-        for folder in (suite, runs):
-            if not folder.is_dir():
-                raise UserError(f"folder not found: {folder}")
+        need_folders(suite, runs)
         rows = sequence_budgets(suite, run_folders(runs, args.seeds), args.end,
                                 args.frontal_deg)
         print_table(rows)

@@ -65,11 +65,23 @@ def sequence_rows(suite: Path, runs: Path) -> list[tuple[str, np.ndarray, np.nda
     return rows
 
 
-def plot(rows, path: Path, frontal_deg: float) -> None:
+def stacked_axes(count: int):
+    """A figure of ``count`` plots one above the other, 12 inches wide: ``(fig, axes)``."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(12, 1.6 * len(rows) + 0.8), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(len(rows), 1))
+    fig = Figure(figsize=(12, 1.6 * count + 0.8), layout="constrained")
+    return fig, np.atleast_1d(fig.subplots(count, 1))
+
+
+def need_folders(*folders: Path) -> None:
+    """A :class:`UserError` naming the first of ``folders`` that is not a folder."""
+    for folder in folders:
+        if not folder.is_dir():
+            raise UserError(f"folder not found: {folder}")
+
+
+def plot(rows, path: Path, frontal_deg: float) -> None:
+    fig, axes = stacked_axes(len(rows))
     twins = []
     for ax, (name, yaw, err) in zip(axes, rows):
         ax.plot(err, color="tab:red", lw=1, label="mean 2D error (px)")
@@ -97,9 +109,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         suite, runs = Path(args.suite), Path(args.runs)
-        for folder in (suite, runs):
-            if not folder.is_dir():
-                raise UserError(f"folder not found: {folder}")
+        need_folders(suite, runs)
         rows = sequence_rows(suite, runs)
         print(f"{'sequence':12s} {'frontal':>8s} {'error px':>9s} {'turned':>8s} {'error px':>9s}")
         for name, yaw, err in rows:
