@@ -673,6 +673,13 @@ def test_bench_track_prints_both_speeds_last(clip, capsys):
     out = capsys.readouterr().out.strip().splitlines()
     assert re.fullmatch(r"fps \d+\.\d\d default, \d+\.\d\d at 1024 candidates", out[-1])
     assert any("torchtrack/tracker.py:step" in line for line in out)
+    # Each setting's two passes (--repeat 2, the default): the fastest is the one reported.
+    settings = [re.search(r"([\d.]+) fps .*passes ([\d.]+), ([\d.]+)\)", line)
+                for line in out if "candidates, " in line and " fps (" in line]
+    assert len(settings) in (2, 4) and all(settings)       # with an ensemble, one tracker too
+    assert all(float(m[1]) == max(float(m[2]), float(m[3])) for m in settings)
+    reported = re.findall(r"\d+\.\d\d", out[-1])
+    assert [float(x) for x in reported] == [float(m[1]) for m in settings[:2]]
 
 
 def test_demo_renders_tracks_scores_and_says_where_to_look(clip, tmp_path, capsys):

@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Frames per second of the whole tracker, and where each frame's time goes.
 
-    python tools/bench_track.py [--seq SEQ] [--frames 30] [--device cuda]
+    python tools/bench_track.py [--seq SEQ] [--frames 30] [--repeat 2] [--device cuda]
 
 Tracks a 640x480 synthetic sequence (rendered on the fly with :mod:`torchtrack.synth` from the
 shipped CMU clip, or the sequence folder ``--seq``) with ``Tracker.step`` + ``outputs`` per
@@ -9,7 +9,9 @@ frame, as ``tools/track.py`` does, at the default settings and at 1024 candidate
 and where those are an ensemble (the defaults: two members, stepped in worker processes),
 both again with one tracker (``ensemble: 1``). Frames are decoded beforehand (decoding is not
 the tracker's time; with ``work_width`` set, scaling each frame down is timed, as it is part
-of what ``tools/track.py`` does); the first tracked frame is a warm-up and is not timed. Then one more
+of what ``tools/track.py`` does); the first tracked frame is a warm-up and is not timed. Each
+setting runs ``--repeat`` passes (2) and reports the fastest, with every pass's figure beside it:
+on a shared machine one pass can run a third slower than the next. Then one more
 pass of one tracker at the default settings runs under cProfile
 and prints the milliseconds per frame of the tracker's own functions (cumulative, so nested
 rows overlap) and of the operations that cost the most (self time). The profiler slows Python
@@ -45,6 +47,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--config", help="YAML settings instead of the defaults")
     p.add_argument("--threads", type=int,
                    help="CPU threads scoring candidates (default 1; 0: one per core, up to 4)")
+    p.add_argument("--repeat", type=int, default=2,
+                   help="passes per setting, the fastest reported (2: a shared machine's "
+                        "neighbours slow single passes by up to a third)")
     p.add_argument("--no-profile", action="store_true", help="skip the cProfile pass")
     p.add_argument("--top", type=int, default=14, help="rows of each profile table (14)")
     return p.parse_args(argv)
@@ -143,6 +148,8 @@ def main(argv=None) -> int:
 
         if args.frames < 2:
             raise UserError(f"--frames must be at least 2, got {args.frames}")
+        if args.repeat < 1:
+            raise UserError(f"--repeat must be at least 1, got {args.repeat}")
         base = load_config(args.config, device=args.device, threads=args.threads)
         device = resolve_device(base.device)
         with tempfile.TemporaryDirectory() as tmp:
@@ -164,11 +171,13 @@ def main(argv=None) -> int:
         if base.ensemble > 1:
             passes += [("one", single), ("one 1024", single.replace(candidates=1024))]
         for label, config in passes:
-            fps, spf = track_pass(config, clip, ann, size, device)
+            runs = [track_pass(config, clip, ann, size, device)[0] for _ in range(args.repeat)]
+            fps = max(runs)
             results[label] = fps
+            each = f"; passes {', '.join(f'{r:.2f}' for r in runs)}" if len(runs) > 1 else ""
             print(f"{config.candidates:5d} candidates, {config.root_candidates} root candidates,"
                   f" beam {config.beam}, {_members(config, device)}: {fps:6.2f} fps "
-                  f"({1e3 * spf:.1f} ms per frame)")
+                  f"({1e3 / fps:.1f} ms per frame{each})")
         if not args.no_profile:
             # One tracker: an ensemble's members are that tracker, in worker processes that
             # cProfile does not see.
