@@ -22,8 +22,9 @@ w_explain: 0.3               # weight of the foreground a limb's candidate cover
 w_edge: 0.2                  # weight of the share of edge pairs along the template's long sides that cross its outline: inner point of the part's colours, outer not (0: off)
 hidden_score: 0.15           # match credited for a template's share that cannot be seen (hidden by a nearer part, claimed, outside the frame)
 w_motion: 0.3                # motion prior: distance from the prediction, in search radii
-w_length: 0.6                # prior on changes of a limb's 2D foreshortening between frames (elbows, wrists, knees, ankles)
+w_length: 0.6                # prior on changes of a limb's 2D foreshortening between frames (elbows, wrists, knees)
 w_length_torso: 1.0          # the same prior for the torso's joints (spine, neck, head, shoulders, hips)
+w_length_ankles: 0.6         # the same prior for the ankles (0.3 for a subject walking side-on: the suite's walk 1.0 px better over nine seeds, the other clips within their noise)
 w_depth: 0.2                 # continuity of each bone's depth between frames
 foreshortening_bias: 0.05    # the written 3D pose reads each bone's 2D foreshortening this much nearer 1 (ends found a few px off make bones look shorter; 0: off)
 w_limits: 0.3                # joint limits of the legs: a knee bends one way, a thigh swings back only so far (0: off)

@@ -32,6 +32,7 @@ def test_overrides_and_file(tmp_path):
     ("leg_restart: 1.5\n", "leg_restart must be between"),
     ("w_edge: -0.1\n", "w_edge must be 0 \\(off\\) or more"),
     ("w_length_torso: -1\n", "w_length_torso must be 0 \\(off\\) or more"),
+    ("w_length_ankles: -0.3\n", "w_length_ankles must be 0 \\(off\\) or more"),
     ("w_limits: -0.3\n", "w_limits must be 0 \\(off\\) or more"),
     ("w_facing: -1\n", "w_facing must be 0 \\(off\\) or more"),
     ("w_gait: -0.1\n", "w_gait must be 0 \\(off\\) or more"),

@@ -152,15 +152,15 @@ def test_restore_continues_from_written_rows(sequence):
     assert state.frame == 5 and torch.isfinite(state.uv).all()
 
 
-def test_the_torso_and_the_limbs_weigh_their_own_foreshortening_change(sequence):
-    """``w_length`` is the limbs' prior on a bone's 2D foreshortening changing, and
-    ``w_length_torso`` the torso's: on the same draws, a torso joint's candidates lose score
-    with the torso's weight and not with the limbs', an elbow's the other way round."""
+def test_the_torso_the_limbs_and_the_ankles_weigh_their_own_foreshortening_change(sequence):
+    """``w_length`` is the limbs' prior on a bone's 2D foreshortening changing,
+    ``w_length_torso`` the torso's and ``w_length_ankles`` the ankles': on the same draws, a
+    joint's candidates lose score with its own weight and not with the others'."""
     from torchtrack.cardboard import prepare_frame
     from torchtrack.skeleton import PARENTS
 
     frame = sequence["frames"][0]
-    off = TINY.replace(w_length=0.0, w_length_torso=0.0)
+    off = TINY.replace(w_length=0.0, w_length_torso=0.0, w_length_ankles=0.0)
     focal, _ = focal_from_annotation(sequence["ann"], sequence["size"], off)
     tracker = build_tracker(off)
     model, state = tracker.initialise(frame, sequence["ann"], focal)
@@ -173,10 +173,13 @@ def test_the_torso_and_the_limbs_weigh_their_own_foreshortening_change(sequence)
             model, state, maps, (j,), state.uv[i][None, None], state.cam[i][None, None],
             state.rot[i][None, None], 64).total
 
-    for name, own, other in (("neck", "w_length_torso", "w_length"),
-                             ("r_elbow", "w_length", "w_length_torso")):
+    weights = ("w_length", "w_length_torso", "w_length_ankles")
+    for name, own in (("neck", "w_length_torso"), ("r_elbow", "w_length"),
+                      ("l_knee", "w_length"), ("r_ankle", "w_length_ankles")):
         base = totals(name)
-        torch.testing.assert_close(totals(name, **{other: 1.0}), base)
+        for other in weights:
+            if other != own:
+                torch.testing.assert_close(totals(name, **{other: 1.0}), base)
         weighed = totals(name, **{own: 1.0})
         assert (weighed <= base + 1e-6).all() and (weighed < base - 0.05).any(), name
 

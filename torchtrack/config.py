@@ -46,8 +46,9 @@ class TrackerConfig:
     w_edge: float = 0.2             # weight of the share of edge pairs along the template's long sides that cross its outline: inner point of the part's colours, outer not (0: off)
     hidden_score: float = 0.15      # match credited for a template's share that cannot be seen (hidden by a nearer part, claimed, outside the frame)
     w_motion: float = 0.3           # motion prior: distance from the prediction, in search radii
-    w_length: float = 0.6           # prior on changes of a limb's 2D foreshortening between frames (elbows, wrists, knees, ankles)
+    w_length: float = 0.6           # prior on changes of a limb's 2D foreshortening between frames (elbows, wrists, knees)
     w_length_torso: float = 1.0     # the same prior for the torso's joints (spine, neck, head, shoulders, hips)
+    w_length_ankles: float = 0.6    # the same prior for the ankles (0.3 for a subject walking side-on: the suite's walk 1.0 px better over nine seeds, the other clips within their noise)
     w_depth: float = 0.2            # continuity of each bone's depth between frames
     foreshortening_bias: float = 0.05  # the written 3D pose reads each bone's 2D foreshortening this much nearer 1 (ends found a few px off make bones look shorter; 0: off)
     w_limits: float = 0.3           # joint limits of the legs: a knee bends one way, a thigh swings back only so far (0: off)
@@ -125,8 +126,8 @@ def _check(cfg: TrackerConfig, source: str) -> None:
     if not 0.0 < cfg.torso_share <= 1.0:
         raise UserError(f"{source}: torso_share must be above 0 and at most 1")
     for name in ("w_hist", "w_layout", "w_foreground", "w_explain", "w_edge", "w_motion",
-                 "w_length", "w_length_torso", "w_depth", "w_limits", "w_facing", "w_gait",
-                 "w_girdle", "torso_stiffness"):
+                 "w_length", "w_length_torso", "w_length_ankles", "w_depth", "w_limits",
+                 "w_facing", "w_gait", "w_girdle", "torso_stiffness"):
         if getattr(cfg, name) < 0:
             raise UserError(f"{source}: {name} must be 0 (off) or more")
     if not 0.0 <= cfg.foreshortening_bias < 1.0:

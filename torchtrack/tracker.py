@@ -27,7 +27,8 @@ Beyond the paper (weighted or switched in :class:`~torchtrack.config.TrackerConf
 per-pixel colour-layout term next to the histogram, an edge term (``w_edge``: pairs of points
 across each rectangle's long sides, the inner one of the part's colours, the outer one not; a
 template too small for its part lies inside its colour and loses it), foreground weighting,
-bounded motion / foreshortening (the torso's stiffer than the limbs', ``w_length_torso``) /
+bounded motion / foreshortening (the torso's stiffer than the limbs', ``w_length_torso``; the
+ankles' own, ``w_length_ankles``) /
 depth-velocity / torso-stiffness priors, the legs' joint limits (``w_limits``: of a knee's or
 an ankle's two depth roots, the one a body can take), beam search over limb chains, the root's
 scale searched per frame and its search widened while it matches poorly, both depth roots kept,
@@ -1017,7 +1018,8 @@ class Tracker(nn.Module):
                   * (1 + 0.5 * weak))
         d2 = ((uv_flat - pred_abs) ** 2).sum(-1) / (sig_px ** 2)[:, None, None, None]
         ratio_f = ratio[:, :, None].expand(g, b, 2, n)
-        w_length = cfg.w_length_torso if name in _SIGMA_THETA else cfg.w_length
+        w_length = (cfg.w_length_torso if name in _SIGMA_THETA else
+                    cfg.w_length_ankles if name.endswith("ankle") else cfg.w_length)
         l2 = ((ratio_f - r_pred[:, None, None, None])
               / (0.08 + (r_pred - r_prev).abs())[:, None, None, None]) ** 2
         # Depth carries on at its velocity, so a bone swinging through the image plane
