@@ -77,7 +77,7 @@ def load_sequence(seq: Path | None, frames: int, workdir: Path):
 
 
 def track_pass(config, clip, ann, size, device, profile: cProfile.Profile | None = None):
-    """Track ``clip`` once; returns ``(fps over frames 2.., seconds per timed frame)``."""
+    """Track ``clip`` once; returns the frames per second over frames 2.. ."""
     from torchtrack.run import WorkScale
     from torchtrack.tracker import build_tracker, focal_from_annotation
 
@@ -100,7 +100,7 @@ def track_pass(config, clip, ann, size, device, profile: cProfile.Profile | None
     if hasattr(tracker, "close"):
         tracker.close()                                           # an ensemble's workers
     n = len(clip) - 2
-    return n / elapsed, elapsed / n
+    return n / elapsed
 
 
 def _members(config, device) -> str:
@@ -171,7 +171,7 @@ def main(argv=None) -> int:
         if base.ensemble > 1:
             passes += [("one", single), ("one 1024", single.replace(candidates=1024))]
         for label, config in passes:
-            runs = [track_pass(config, clip, ann, size, device)[0] for _ in range(args.repeat)]
+            runs = [track_pass(config, clip, ann, size, device) for _ in range(args.repeat)]
             fps = max(runs)
             results[label] = fps
             each = f"; passes {', '.join(f'{r:.2f}' for r in runs)}" if len(runs) > 1 else ""
